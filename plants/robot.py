@@ -1,0 +1,248 @@
+"""RobotConfig: geometry, masses, stiffness, tendons, sensing and bus timing.
+
+Defaults are the paper's (``../shared/paper``, sections Methodology and
+Experimental Setup) where it gives a figure. Where it is silent the default is
+an *estimate*, and the field's comment says how it was derived, so that system
+identification can replace it. All values are SI.
+
+Frames: the robot hangs along world -z from a rigid base. Body ``i``
+(``i = 1..N``) turns about pivot ``p_{i-1}``; its board sits ``10 mm`` below
+that pivot and ``19 mm`` above ``p_i``. Board 0 is on the base, 19 mm above
+``p_0``. Coil ``j`` (on board ``j``) is read by board ``j + 1``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from plants.config_io import ConfigError, bounds, dump_toml, from_mapping, load_toml, to_mapping, validate_fields
+
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class TendonConfig:
+    """Four antagonistic tendons in the cardinal directions (+x, +y, -x, -y)."""
+
+    count: int = field(default=4, metadata=bounds(4, 4))
+    # estimate: holes on a 20 mm radius leave 5 mm of the 50 mm disk outside
+    # them and clear the hourglass neck and electronics inside.
+    routing_radius_m: float = field(default=0.020, metadata=bounds(0.002, 0.024, unit="m"))
+    # estimate: braided line (0.3 mm UHMWPE, E ~ 100 GPa, ~0.3 m free length,
+    # EA/l ~ 23 kN/m) in series with the flexure of 18 TPU disk edges at the
+    # holes and the spool wrap, which dominate: ~4 kN/m.
+    stiffness_N_per_m: float = field(default=4000.0, metadata=bounds(100.0, 1e6, unit="N/m"))
+    # estimate: free slack at the zero spool position; the paper's PID has a
+    # "slack take-up" phase, so the tendon is not taut at the start.
+    initial_slack_m: float = field(default=0.0015, metadata=bounds(0.0, 0.02, unit="m"))
+    # estimate: Coulomb friction of the line in 2x9 TPU holes and the TPU's
+    # own hysteresis, lumped into each joint (N m), ~2 % of the torque that
+    # holds a 10 deg bend.
+    joint_friction_Nm: float = field(default=0.0004, metadata=bounds(0.0, 0.1, unit="N m"))
+
+
+@dataclass(frozen=True)
+class SpoolConfig:
+    """A Dynamixel XM540-W270-R winding one tendon, in velocity mode."""
+
+    # estimate: a 20 mm diameter spool on the horn: half a turn pulls 31 mm,
+    # which curls a 20 mm routing radius chain by ~90 deg (the paper's cycle).
+    radius_m: float = field(default=0.010, metadata=bounds(0.002, 0.05, unit="m"))
+    # XM540-W270-R: no-load 30 rev/min at 12 V; Velocity Limit register 128 x 0.229 rev/min.
+    velocity_limit_rad_s: float = field(default=128 * 0.229 * 2 * math.pi / 60, metadata=bounds(0.01, 10.0, unit="rad/s"))
+    # estimate: Profile Acceleration 50 x 214.577 rev/min^2 ~ 18.7 rad/s^2.
+    acceleration_limit_rad_s2: float = field(default=50 * 214.577 * 2 * math.pi / 3600, metadata=bounds(0.1, 1000.0, unit="rad/s^2"))
+    ticks_per_rev: int = field(default=4096, metadata=bounds(16, 1 << 20))
+    velocity_unit_rev_per_min: float = field(default=0.229, metadata=bounds(1e-4, 10.0, unit="rev/min"))
+
+
+@dataclass(frozen=True)
+class CoilConfig:
+    """The planar PCB coil, eq:coil, and its drive pulse."""
+
+    outer_radius_m: float = field(default=0.018, metadata=bounds(0.003, 0.021, unit="m"))
+    alpha: tuple[float, float, float] = field(default=(0.085, 0.100, 0.050), metadata=bounds(-0.3, 0.3))
+    beta_rad: tuple[float, float, float] = field(default=(0.5, 0.2, -0.4), metadata=bounds(-math.pi, math.pi, unit="rad"))
+    turns_per_layer: int = field(default=19, metadata=bounds(1, 60))
+    # 10 mil trace with 10 mil space: 0.508 mm pitch.
+    pitch_m: float = field(default=0.000508, metadata=bounds(1e-5, 2e-3, unit="m"))
+    board_thickness_m: float = field(default=0.0008, metadata=bounds(1e-4, 5e-3, unit="m"))
+    points_per_turn: int = field(default=96, metadata=bounds(12, 2000))
+    # the pulse is calibrated so that the neighbour sees this field at rest
+    neighbour_field_T: float = field(default=100e-6, metadata=bounds(1e-6, 1e-2, unit="T"))
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """BNO086 Game Rotation Vector, accelerometer, gyroscope and magnetometer."""
+
+    heading_drift_per_rad: float = field(default=0.0065, metadata=bounds(0.0, 0.5))  # paper: ~0.65 % of travel
+    tilt_noise_rad: float = field(default=0.3 * DEG, metadata=bounds(0.0, 0.2, unit="rad"))  # estimate: BNO08x spec, 1-2 deg dynamic
+    tilt_noise_tau_s: float = field(default=2.0, metadata=bounds(1e-3, 1e4, unit="s"))
+    assembly_yaw_rad: float = field(default=3.0 * DEG, metadata=bounds(0.0, math.pi, unit="rad"))  # std of per-board heading offset
+    accel_noise_m_s2: float = field(default=0.02, metadata=bounds(0.0, 10.0, unit="m/s^2"))
+    accel_bias_m_s2: float = field(default=0.05, metadata=bounds(0.0, 10.0, unit="m/s^2"))
+    gyro_noise_rad_s: float = field(default=0.002, metadata=bounds(0.0, 1.0, unit="rad/s"))
+    gyro_bias_rad_s: float = field(default=0.002, metadata=bounds(0.0, 1.0, unit="rad/s"))
+    mag_noise_T: float = field(default=0.6e-6, metadata=bounds(0.0, 1e-4, unit="T"))  # paper: 0.6 uT per axis
+    mag_rate_hz: float = field(default=90.0, metadata=bounds(1.0, 2000.0, unit="Hz"))  # paper: ~90 Hz raw
+    # estimate: the conversion averages the field over its last 4 ms, so a
+    # reading that straddles a coil switch is a blend (why settling is needed).
+    mag_integration_s: float = field(default=0.004, metadata=bounds(0.0, 1.0, unit="s"))
+    mag_lsb_T: float = field(default=0.0146e-6, metadata=bounds(0.0, 1e-5, unit="T"))  # LIS3MDL +-4 gauss
+    hard_iron_T: float = field(default=8e-6, metadata=bounds(0.0, 1e-3, unit="T"))  # std per axis
+    soft_iron: float = field(default=0.03, metadata=bounds(0.0, 0.5))  # std of the symmetric distortion
+    earth_field_T: float = field(default=52e-6, metadata=bounds(0.0, 1e-3, unit="T"))
+    earth_inclination_rad: float = field(default=66.0 * DEG, metadata=bounds(-math.pi / 2, math.pi / 2, unit="rad"))
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """The firmware's acquisition schedule (paper, subsection Acquisition)."""
+
+    block_s: float = field(default=0.0034, metadata=bounds(1e-5, 1.0, unit="s"))  # 96-byte block
+    # estimate: I2C turnaround and processing per board, so that ten boards
+    # take the paper's 52 ms sweep: 52/10 - 3.4 = 1.8 ms.
+    block_gap_s: float = field(default=0.0018, metadata=bounds(0.0, 1.0, unit="s"))
+    pair_period_s: float = field(default=0.300, metadata=bounds(1e-3, 60.0, unit="s"))  # T_pair
+    coil_on_s: float = field(default=0.040, metadata=bounds(1e-3, 10.0, unit="s"))
+    # 12-byte magnetometer block; nine receivers take the paper's ~3 ms round
+    mag_block_s: float = field(default=0.00033, metadata=bounds(1e-6, 0.1, unit="s"))
+    clock_resolution_s: float = field(default=1e-6, metadata=bounds(1e-9, 1e-3, unit="s"))
+
+
+@dataclass(frozen=True)
+class RealismConfig:
+    """Effects that break the estimator's assumptions, each switchable (paper, Discussion)."""
+
+    axial_compression: bool = True   # joints shorten under load and contact
+    # estimate: TPU 90A (E ~ 26 MPa) neck of 5 mm over ~6 mm: EA/l ~ 85 kN/m,
+    # halved for the hourglass flanks' bulging.
+    axial_stiffness_N_per_m: float = field(default=40000.0, metadata=bounds(100.0, 1e8, unit="N/m"))
+    twist: bool = True               # hand torques twist the joint about its axis
+    # estimate: G = E/3, J = pi d^4/32 for d = 5 mm over ~6 mm: GJ/l ~ 0.09 N m/rad
+    twist_stiffness_Nm_per_rad: float = field(default=0.09, metadata=bounds(1e-4, 100.0, unit="N m/rad"))
+    manufacturing_spread: bool = True  # coil centre/tilt, magnetometer offset, board yaw
+    coil_offset_std_m: float = field(default=0.0003, metadata=bounds(0.0, 0.005, unit="m"))
+    coil_tilt_std_rad: float = field(default=1.0 * DEG, metadata=bounds(0.0, 0.3, unit="rad"))
+    mag_offset_std_m: float = field(default=0.0003, metadata=bounds(0.0, 0.005, unit="m"))
+    board_tilt_std_rad: float = field(default=0.5 * DEG, metadata=bounds(0.0, 0.3, unit="rad"))
+    rest_heading_drift: bool = True  # gyro-bias residual while at rest
+    # estimate: BNO08x game RV at rest, ~0.1 deg/min
+    rest_heading_drift_rad_s: float = field(default=0.1 * DEG / 60.0, metadata=bounds(0.0, 0.1, unit="rad/s"))
+    motor_stray_field: bool = True   # the servos' magnets near the base
+    # estimate: a ~0.02 A m^2 rotor magnet gives ~4 uT at 10 cm (~6 uT at board 1)
+    motor_dipole_A_m2: float = field(default=0.02, metadata=bounds(0.0, 10.0, unit="A m^2"))
+    independent_headings: bool = False  # boards powered at different times: arbitrary heading each
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The whole robot: geometry, mechanics, tendons, spools, coil, sensors, bus.
+
+    Parameters
+    ----------
+    n_modules
+        Sensing modules N (joints), plus one base board; the chain has N + 1
+        backbone points p_0..p_N and N + 1 boards.
+
+    Notes
+    -----
+    Derivations of the estimated mechanical values:
+
+    * ``module_mass_kg``: two TPU disks (pi 25^2 2 mm^3 each, 1.2 g/cm^3:
+      9.4 g), the hourglass (~2 g), the PCB (0.8 mm FR4, ~3 g), IMU, MCU,
+      MOSFET, standoffs, M2 screws and nuts (~5 g): ~20 g.
+    * ``joint_stiffness_Nm_per_rad``: a 5 mm TPU 90A neck (E ~ 26 MPa,
+      I = pi d^4/64) bending over an effective ~6.5 mm: EI/l ~ 0.12 N m/rad.
+    * ``joint_damping_Nms_per_rad``: TPU loss factor ~0.3 around the module's
+      first mode (k = 0.12 N m/rad, I ~ 2e-5 kg m^2): c = 2 zeta sqrt(k I) ~ 1e-3.
+    """
+
+    n_modules: int = field(default=9, metadata=bounds(1, 64))
+    pivot_radius_m: float = field(default=0.010, metadata=bounds(1e-3, 0.1, unit="m"))
+    electronics_offset_m: float = field(default=0.009, metadata=bounds(0.0, 0.1, unit="m"))
+    pivot_to_next_m: float = field(default=0.010, metadata=bounds(1e-3, 0.1, unit="m"))
+    disk_diameter_m: float = field(default=0.050, metadata=bounds(0.005, 0.3, unit="m"))
+    disk_thickness_m: float = field(default=0.002, metadata=bounds(1e-4, 0.02, unit="m"))
+    joint_height_m: float = field(default=0.016, metadata=bounds(1e-3, 0.1, unit="m"))
+    neck_diameter_m: float = field(default=0.005, metadata=bounds(1e-4, 0.05, unit="m"))
+    bend_limit_rad: float = field(default=30.0 * DEG, metadata=bounds(1.0 * DEG, 80.0 * DEG, unit="rad"))
+    module_mass_kg: float = field(default=0.020, metadata=bounds(1e-4, 10.0, unit="kg"))
+    joint_stiffness_Nm_per_rad: float = field(default=0.12, metadata=bounds(1e-4, 100.0, unit="N m/rad"))
+    joint_damping_Nms_per_rad: float = field(default=0.001, metadata=bounds(0.0, 10.0, unit="N m s/rad"))
+    tip_load_kg: float = field(default=0.5, metadata=bounds(0.0, 20.0, unit="kg"))
+    # board -> magnetometer chip, in the board frame (estimate: chip beside the IMU)
+    mag_chip_offset_m: tuple[float, float, float] = field(default=(0.003, -0.002, 0.0), metadata=bounds(-0.02, 0.02, unit="m"))
+    # servo rotor magnets: height above p_0 and radius of the motor ring
+    motor_height_m: float = field(default=0.07, metadata=bounds(0.0, 1.0, unit="m"))
+    motor_ring_radius_m: float = field(default=0.04, metadata=bounds(0.0, 1.0, unit="m"))
+    tendons: TendonConfig = TendonConfig()
+    spool: SpoolConfig = SpoolConfig()
+    coil: CoilConfig = CoilConfig()
+    sensors: SensorConfig = SensorConfig()
+    bus: BusConfig = BusConfig()
+    realism: RealismConfig = RealismConfig()
+
+    def __post_init__(self) -> None:
+        for section in ("tendons", "spool", "coil", "sensors", "bus", "realism"):
+            validate_fields(getattr(self, section), f"{section}.")
+        validate_fields(self)
+        if self.pivot_radius_m >= self.pivot_spacing_m:
+            raise _invalid("pivot_radius_m", f"less than the pivot spacing {self.pivot_spacing_m}", self.pivot_radius_m)
+        if self.tendons.routing_radius_m >= self.disk_diameter_m / 2:
+            raise _invalid("tendons.routing_radius_m", f"inside the disk radius {self.disk_diameter_m / 2}", self.tendons.routing_radius_m)
+        if self.coil.outer_radius_m * (1 + sum(abs(a) for a in self.coil.alpha)) > self.disk_diameter_m / 2:
+            raise _invalid("coil.outer_radius_m", "a trace that fits on the disk", self.coil.outer_radius_m)
+        inner = self.coil.outer_radius_m - self.coil.pitch_m * (self.coil.turns_per_layer - 1)
+        if inner <= 0:
+            raise _invalid("coil.turns_per_layer", "turns that fit inside the outer radius at this pitch", self.coil.turns_per_layer)
+
+    # --- derived geometry ------------------------------------------------
+    @property
+    def pivot_spacing_m(self) -> float:
+        """L: pivot radius + electronics offset + distance to the next pivot (29 mm)."""
+        return self.pivot_radius_m + self.electronics_offset_m + self.pivot_to_next_m
+
+    @property
+    def n_boards(self) -> int:
+        """N + 1: one board per module plus the base board."""
+        return self.n_modules + 1
+
+    @property
+    def length_m(self) -> float:
+        """N L, the straight length from p_0 to the tip pivot p_N."""
+        return self.n_modules * self.pivot_spacing_m
+
+    @property
+    def board_below_pivot_m(self) -> float:
+        """Distance from a body's proximal pivot down to its board (10 mm)."""
+        return self.pivot_radius_m
+
+    # --- I/O -------------------------------------------------------------
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "RobotConfig":
+        """Load from a TOML file; unknown keys and out-of-range values raise ConfigError."""
+        return load_toml(cls, path)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "RobotConfig":
+        """Build from a nested mapping like the TOML file's."""
+        return from_mapping(cls, data)
+
+    def to_dict(self) -> dict:
+        return to_mapping(self)
+
+    def to_toml(self) -> str:
+        return dump_toml(self)
+
+    def with_modules(self, n_modules: int) -> "RobotConfig":
+        """The same robot with another number of modules (modularity)."""
+        return replace(self, n_modules=n_modules)
+
+
+def _invalid(name: str, expected: str, got: object) -> ConfigError:
+    """The one message shape for a rejected value: what was expected, what came."""
+    return ConfigError(f"{name}: expected {expected}, got {got!r}")

@@ -1,0 +1,181 @@
+"""The MuJoCo joint-chain model generated from a RobotConfig.
+
+Body ``m{i}`` (i = 1..N) has its origin on pivot ``p_{i-1}`` and hangs along
+its local -z; its joints all act at that pivot: an optional axial slide
+(compression), two elastic hinges about local x and y (bending, no twist
+between them) and an optional hinge about local z (twist). Its two disks sit
+8 mm from each pivot (the 16 mm hourglass), its board 10 mm below the
+pivot. Four spatial tendons run through holes on the routing radius in
+every disk and end on the tip disk; each has a dead-band spring (length
+spring range [0, rest]) so that it pulls when longer than its rest length
+and goes slack, pushing nothing, when shorter. The spools set the rest
+lengths at run time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from plants.robot import RobotConfig
+from plants.sim.spread import BoardSpread
+
+#: physics step. The stiffest modes (tendon on the distal module, ~50 Hz; the
+#: armature-slowed axial slide, ~22 Hz) stay well inside the stability bound of
+#: the implicit-in-velocity integrator at 4 ms (checked by the 30 min test).
+TIMESTEP_S = 0.004
+
+
+@dataclass(frozen=True)
+class Box:
+    """An obstacle the estimator does not know of: a box in the world frame."""
+
+    center_W: tuple[float, float, float]
+    half_size_m: tuple[float, float, float]
+
+
+@dataclass
+class ModelIndex:
+    """Ids into the compiled model, each an array over its items."""
+
+    body_ids: np.ndarray          # (N + 1,) base then modules
+    board_site_ids: np.ndarray    # (N + 1,)
+    bend_qpos: np.ndarray         # (N, 2) qpos addresses of the x and y hinges
+    bend_dof: np.ndarray          # (N, 2)
+    bend_joint_ids: np.ndarray    # (N, 2)
+    twist_qpos: np.ndarray        # (N,) or empty
+    slide_qpos: np.ndarray        # (N,) or empty
+    tendon_ids: np.ndarray        # (n_tendons,)
+    payload_body: int
+    accel_adr: np.ndarray         # (N + 1,) sensordata address of each board's accelerometer
+    gyro_adr: np.ndarray          # (N + 1,)
+    planar: bool = False
+    obstacles: list[Box] = field(default_factory=list)
+
+
+def _vec(v) -> str:
+    return " ".join(f"{float(x):.9g}" for x in v)
+
+
+def _quat_wxyz(R: Rotation) -> str:
+    x, y, z, w = R.as_quat()
+    return _vec((w, x, y, z))
+
+
+def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False,
+               obstacles: tuple[Box, ...] = ()) -> str:
+    """The MJCF text of the robot with this spread.
+
+    ``planar`` keeps only the hinges about y (and no twist), so that bending
+    stays in the x-z plane, driven by tendons 0 (+x) and 2 (-x).
+    """
+    L = config.pivot_spacing_m
+    half_joint = config.joint_height_m / 2
+    disk_r = config.disk_diameter_m / 2
+    t = config.disk_thickness_m
+    r_t = config.tendons.routing_radius_m
+    real = config.realism
+    lim = np.degrees(config.bend_limit_rad)
+    m = config.module_mass_kg
+    # module inertia about its centre of mass: two disks at the ends plus the neck
+    ixx = m * (disk_r**2 / 4 + (L / 2) ** 2 / 3)
+    izz = m * disk_r**2 / 2
+    angles = [2 * np.pi * k / config.tendons.count for k in range(config.tendons.count)]
+    hole = [(r_t * np.cos(a), r_t * np.sin(a)) for a in angles]
+
+    out = [
+        '<mujoco model="tdcr">',
+        f'<option timestep="{TIMESTEP_S}" integrator="implicitfast" gravity="0 0 -9.81"/>',
+        '<compiler angle="degree" autolimits="true"/>',
+        '<default>',
+        f'  <joint stiffness="{config.joint_stiffness_Nm_per_rad}" damping="{config.joint_damping_Nms_per_rad}" '
+        f'frictionloss="{config.tendons.joint_friction_Nm}" solreflimit="0.008 1"/>',
+        '  <geom contype="2" conaffinity="0" friction="0.8 0.005 0.0001" solref="0.004 1"/>',
+        '</default>',
+        '<worldbody>',
+        '  <light pos="0 0.4 0.4" dir="0 -1 -1"/>',
+    ]
+    for i, box in enumerate(obstacles):
+        out.append(f'  <geom name="obstacle{i}" type="box" pos="{_vec(box.center_W)}" size="{_vec(box.half_size_m)}" '
+                   'contype="0" conaffinity="2" rgba="0.6 0.5 0.4 1"/>')
+    # base: fixed, pivot p_0 at the origin, its lower disk just above p_0
+    out.append('  <body name="m0" pos="0 0 0">')
+    out.append(f'    <geom type="cylinder" size="{disk_r} {t / 2}" pos="0 0 {half_joint + t / 2}" contype="0" rgba=".3 .3 .3 1"/>')
+    out.append(f'    <site name="board0" pos="0 0 {L - config.board_below_pivot_m}" quat="{_quat_wxyz(spread.R_BS[0])}"/>')
+    for k, (hx, hy) in enumerate(hole):
+        out.append(f'    <site name="t{k}_0" pos="{hx} {hy} {half_joint + t / 2}"/>')
+    indent = "    "
+    for i in range(1, config.n_modules + 1):
+        pos = "0 0 0" if i == 1 else f"0 0 {-L}"
+        out.append(f'{indent}<body name="m{i}" pos="{pos}">')
+        ind = indent + "  "
+        com = -L / 2
+        out.append(f'{ind}<inertial pos="0 0 {com}" mass="{m}" diaginertia="{ixx} {ixx} {izz}"/>')
+        if real.axial_compression:
+            # armature slows the stiff axial mode (to ~22 Hz) without changing its statics
+            out.append(f'{ind}<joint name="slide{i}" type="slide" axis="0 0 1" stiffness="{real.axial_stiffness_N_per_m}" '
+                       f'damping="200" frictionloss="0" armature="2" range="-0.003 0.003"/>')
+        if not planar:
+            out.append(f'{ind}<joint name="bx{i}" type="hinge" axis="1 0 0" range="{-lim} {lim}"/>')
+        out.append(f'{ind}<joint name="by{i}" type="hinge" axis="0 1 0" range="{-lim} {lim}"/>')
+        if real.twist and not planar:
+            out.append(f'{ind}<joint name="tw{i}" type="hinge" axis="0 0 1" stiffness="{real.twist_stiffness_Nm_per_rad}" '
+                       f'frictionloss="0" range="-20 20"/>')
+        out.append(f'{ind}<geom type="cylinder" size="{disk_r} {t / 2}" pos="0 0 {-half_joint - t / 2}" mass="0" rgba=".9 .6 .2 1"/>')
+        out.append(f'{ind}<geom type="cylinder" size="{disk_r} {t / 2}" pos="0 0 {-(L - half_joint - t / 2)}" mass="0" rgba=".9 .6 .2 1"/>')
+        out.append(f'{ind}<geom type="capsule" fromto="0 0 {-half_joint} 0 0 {half_joint - L}" size="0.004" mass="0" contype="0" rgba=".2 .5 .2 1"/>')
+        out.append(f'{ind}<site name="board{i}" pos="0 0 {-config.board_below_pivot_m}" quat="{_quat_wxyz(spread.R_BS[i])}"/>')
+        for k, (hx, hy) in enumerate(hole):
+            out.append(f'{ind}<site name="t{k}_{i}a" pos="{hx} {hy} {-half_joint - t / 2}"/>')
+            out.append(f'{ind}<site name="t{k}_{i}b" pos="{hx} {hy} {-(L - half_joint - t / 2)}"/>')
+        indent = ind
+    out.append(f'{indent}<body name="payload" pos="0 0 {-L}">')
+    out.append(f'{indent}  <inertial pos="0 0 -0.01" mass="1e-6" diaginertia="1e-9 1e-9 1e-9"/>')
+    out.append(f'{indent}</body>')
+    for i in range(config.n_modules, -1, -1):  # close m_N .. m_0
+        out.append("  " * (i + 2) + "</body>")
+    out.append('</worldbody>')
+    out.append('<tendon>')
+    for k in range(config.tendons.count):
+        out.append(f'  <spatial name="tendon{k}" stiffness="{config.tendons.stiffness_N_per_m}" springlength="0 1" width="0.0008">')
+        out.append(f'    <site site="t{k}_0"/>')
+        for i in range(1, config.n_modules + 1):
+            out.append(f'    <site site="t{k}_{i}a"/>')
+            out.append(f'    <site site="t{k}_{i}b"/>')
+        out.append('  </spatial>')
+    out.append('</tendon>')
+    out.append('<sensor>')
+    for i in range(config.n_boards):
+        out.append(f'  <accelerometer name="acc{i}" site="board{i}"/>')
+        out.append(f'  <gyro name="gyr{i}" site="board{i}"/>')
+    out.append('</sensor>')
+    out.append('</mujoco>')
+    return "\n".join(out)
+
+
+def compile_model(config: RobotConfig, spread: BoardSpread, *, planar: bool = False,
+                  obstacles: tuple[Box, ...] = ()) -> tuple[mujoco.MjModel, ModelIndex]:
+    """Compile the model and index its parts."""
+    model = mujoco.MjModel.from_xml_string(build_mjcf(config, spread, planar=planar, obstacles=obstacles))
+    n = config.n_modules
+    name = lambda kind, s: mujoco.mj_name2id(model, kind, s)  # noqa: E731
+    J = mujoco.mjtObj.mjOBJ_JOINT
+    body_ids = np.array([name(mujoco.mjtObj.mjOBJ_BODY, f"m{i}") for i in range(n + 1)])
+    sites = np.array([name(mujoco.mjtObj.mjOBJ_SITE, f"board{i}") for i in range(n + 1)])
+    bend_j = np.array([[name(J, f"bx{i}") if not planar else -1, name(J, f"by{i}")] for i in range(1, n + 1)])
+    bend_qpos = np.where(bend_j >= 0, model.jnt_qposadr[np.maximum(bend_j, 0)], -1)
+    bend_dof = np.where(bend_j >= 0, model.jnt_dofadr[np.maximum(bend_j, 0)], -1)
+    tw = [name(J, f"tw{i}") for i in range(1, n + 1)]
+    sl = [name(J, f"slide{i}") for i in range(1, n + 1)]
+    twist_qpos = np.array([model.jnt_qposadr[j] for j in tw if j >= 0], dtype=int)
+    slide_qpos = np.array([model.jnt_qposadr[j] for j in sl if j >= 0], dtype=int)
+    tendons = np.array([name(mujoco.mjtObj.mjOBJ_TENDON, f"tendon{k}") for k in range(config.tendons.count)])
+    acc = np.array([model.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, f"acc{i}")] for i in range(n + 1)])
+    gyr = np.array([model.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, f"gyr{i}")] for i in range(n + 1)])
+    payload = name(mujoco.mjtObj.mjOBJ_BODY, "payload")
+    index = ModelIndex(body_ids, sites, bend_qpos, bend_dof, bend_j, twist_qpos, slide_qpos, tendons, payload,
+                       acc, gyr, planar, list(obstacles))
+    return model, index
