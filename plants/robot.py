@@ -55,6 +55,10 @@ class SpoolConfig:
     # estimate: Profile Acceleration 50 x 214.577 rev/min^2 ~ 18.7 rad/s^2.
     acceleration_limit_rad_s2: float = field(default=50 * 214.577 * 2 * math.pi / 3600, metadata=bounds(0.1, 1000.0, unit="rad/s^2"))
     ticks_per_rev: int = field(default=4096, metadata=bounds(16, 1 << 20))
+    # estimate: Current Limit set so that the servo stalls at 30 N of tendon
+    # tension (0.3 N m on the spool), below what the TPU disk holes tolerate;
+    # the XM540-W270's own stall torque (10.6 N m) would be ~1 kN here.
+    stall_tension_N: float = field(default=30.0, metadata=bounds(0.1, 2000.0, unit="N"))
     velocity_unit_rev_per_min: float = field(default=0.229, metadata=bounds(1e-4, 10.0, unit="rev/min"))
 
 
@@ -157,6 +161,11 @@ class RobotConfig:
       MOSFET, standoffs, M2 screws and nuts (~5 g): ~20 g.
     * ``joint_stiffness_Nm_per_rad``: a 5 mm TPU 90A neck (E ~ 26 MPa,
       I = pi d^4/64) bending over an effective ~6.5 mm: EI/l ~ 0.12 N m/rad.
+    * ``bend_limit_rad``: where the hourglass stop engages, per hinge axis (x
+      and y), so a diagonal bend reaches sqrt(2) x 30 deg. The stop is soft:
+      it yields ~4 deg statically at the 30 N servo stall and up to ~12 deg
+      when a distal module swings into it (the paper's 3D curls reached
+      20-40 deg).
     * ``joint_damping_Nms_per_rad``: TPU loss factor ~0.3 around the module's
       first mode (k = 0.12 N m/rad, I ~ 2e-5 kg m^2): c = 2 zeta sqrt(k I) ~ 1e-3.
     """

@@ -92,7 +92,8 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
         '<compiler angle="degree" autolimits="true"/>',
         '<default>',
         f'  <joint stiffness="{config.joint_stiffness_Nm_per_rad}" damping="{config.joint_damping_Nms_per_rad}" '
-        f'frictionloss="{config.tendons.joint_friction_Nm}" solreflimit="0.008 1"/>',
+        f'frictionloss="{config.tendons.joint_friction_Nm}" solreflimit="0.008 1" '
+        'solimplimit="0.95 0.995 0.0005"/>',  # the hardest stable stop: yields ~4 deg at the 30 N stall
         '  <geom contype="2" conaffinity="0" friction="0.8 0.005 0.0001" solref="0.004 1"/>',
         '</default>',
         '<worldbody>',
@@ -122,8 +123,11 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
             out.append(f'{ind}<joint name="bx{i}" type="hinge" axis="1 0 0" range="{-lim} {lim}"/>')
         out.append(f'{ind}<joint name="by{i}" type="hinge" axis="0 1 0" range="{-lim} {lim}"/>')
         if real.twist and not planar:
+            # armature (numerical, like the slide's): the tip module's own twist
+            # inertia (~6e-6 kg m^2) against the tendons' twist stiffness would be
+            # a ~500 rad/s mode, past the 4 ms step's stability bound
             out.append(f'{ind}<joint name="tw{i}" type="hinge" axis="0 0 1" stiffness="{real.twist_stiffness_Nm_per_rad}" '
-                       f'frictionloss="0" range="-20 20"/>')
+                       f'frictionloss="0" armature="2e-5" range="-20 20"/>')
         out.append(f'{ind}<geom type="cylinder" size="{disk_r} {t / 2}" pos="0 0 {-half_joint - t / 2}" mass="0" rgba=".9 .6 .2 1"/>')
         out.append(f'{ind}<geom type="cylinder" size="{disk_r} {t / 2}" pos="0 0 {-(L - half_joint - t / 2)}" mass="0" rgba=".9 .6 .2 1"/>')
         out.append(f'{ind}<geom type="capsule" fromto="0 0 {-half_joint} 0 0 {half_joint - L}" size="0.004" mass="0" contype="0" rgba=".2 .5 .2 1"/>')
@@ -159,7 +163,7 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
 def compile_model(config: RobotConfig, spread: BoardSpread, *, planar: bool = False,
                   obstacles: tuple[Box, ...] = ()) -> tuple[mujoco.MjModel, ModelIndex]:
     """Compile the model and index its parts."""
-    model = mujoco.MjModel.from_xml_string(build_mjcf(config, spread, planar=planar, obstacles=obstacles))
+    model = mujoco.MjModel.from_xml_string(globals()["build_mjcf"](config, spread, planar=planar, obstacles=obstacles))
     n = config.n_modules
     name = lambda kind, s: mujoco.mj_name2id(model, kind, s)  # noqa: E731
     J = mujoco.mjtObj.mjOBJ_JOINT

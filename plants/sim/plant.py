@@ -18,7 +18,8 @@ from plants.sim import schedule
 from plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
 from plants.sim.imu import GameRotationVector
 from plants.sim.magnetometer import MagnetometerBank
-from plants.sim.model import Box, compile_model
+from plants.sim import model as _model
+from plants.sim.model import Box
 from plants.sim.spool import SpoolBank
 from plants.sim.spread import sample_spread
 
@@ -81,7 +82,7 @@ class SimPlant:
         spread_seed, noise_seed = root.spawn(2)
         self.spread = sample_spread(cfg, np.random.default_rng(spread_seed))
         self.rng = np.random.default_rng(noise_seed)
-        self.model, self.index = compile_model(cfg, self.spread, planar=self.planar, obstacles=self.obstacles)
+        self.model, self.index = _model.compile_model(cfg, self.spread, planar=self.planar, obstacles=self.obstacles)
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
         self.dt_s = float(self.model.opt.timestep)
@@ -198,14 +199,15 @@ class SimPlant:
         while self.t_phys_s + self.dt_s <= t_s + 1e-12:
             sp = self.spools
             if sp.velocity_rad_s.any() or sp.goal_velocity_rad_s.any() or not sp.torque_enabled.all():
-                sp.advance(self.dt_s)
+                sp.advance(self.dt_s, self.tendon_tension_N())
                 self._pay_out_free_spools()
                 self._apply_spools()
             self._apply_hand()
             mujoco.mj_step(self.model, self.data)
             self.t_phys_s += self.dt_s
-        if not np.all(np.isfinite(self.data.qpos)):
-            raise FloatingPointError(f"simulation diverged at t = {self.t_phys_s:.3f} s (seed {self.seed})")
+        if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError(f"simulation diverged at t = {self.t_phys_s:.3f} s (seed {self.seed}); "
+                                     "MuJoCo reported an unstable acceleration")
 
     def _sync_sensors(self, t_s: float) -> None:
         dt = t_s - self._t_sensors_s

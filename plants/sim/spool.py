@@ -1,5 +1,7 @@
 """A bank of Dynamixel XM540-W270-R servos in velocity mode, one per tendon spool.
 
+A servo at its current limit stalls (see ``SpoolConfig.stall_tension_N``).
+
 Goal Velocity is clipped to the Velocity Limit; the present velocity moves
 toward it no faster than the profile acceleration; present position counts
 4096 ticks per turn and present velocity 0.229 rev/min units, as the
@@ -48,10 +50,18 @@ class SpoolBank:
         self.torque_enabled[:] = e
         self.velocity_rad_s[~e] = 0.0
 
-    def advance(self, dt_s: float) -> None:
-        """Integrate velocity (acceleration-limited) and position over dt for enabled servos."""
+    def advance(self, dt_s: float, tension_N: np.ndarray | None = None) -> None:
+        """Integrate velocity (acceleration-limited) and position over dt for enabled servos.
+
+        A servo whose tendon pulls at or above ``stall_tension_N`` stalls: it
+        cannot wind further (its current limit), though it can still pay out.
+        """
         dv_max = self.config.acceleration_limit_rad_s2 * dt_s
         target = np.where(self.torque_enabled, self.goal_velocity_rad_s, 0.0)
+        if tension_N is not None:
+            stalled = tension_N >= self.config.stall_tension_N
+            target = np.where(stalled, np.minimum(target, 0.0), target)
+            self.velocity_rad_s[:] = np.where(stalled, np.minimum(self.velocity_rad_s, 0.0), self.velocity_rad_s)
         v_new = self.velocity_rad_s + np.clip(target - self.velocity_rad_s, -dv_max, dv_max)
         on = self.torque_enabled
         self.position_rad[on] += 0.5 * (self.velocity_rad_s[on] + v_new[on]) * dt_s

@@ -1,0 +1,34 @@
+"""On-demand benchmarks, run by ``tdcr bench [NAME ...] [--json]``.
+
+Each module registers functions that return a list of ``{"name", "value",
+"unit"}`` results. Figures are medians over repeats measured in one run;
+this machine is shared, so compare ratios within a run, not across runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Callable
+
+#: benchmark name -> (module, function); a function may return several results
+REGISTRY: dict[str, tuple[str, str]] = {
+    "sim_rtf_n9": ("benchmarks.sim", "sim_rtf_n9"),
+    "sim_rtf_n32": ("benchmarks.sim", "sim_rtf_n32"),
+    "coil_field_evals_per_s": ("benchmarks.coil", "coil_field"),
+}
+
+
+def _resolve(name: str) -> Callable[..., list[dict]]:
+    module, func = REGISTRY[name]
+    return getattr(importlib.import_module(module), func)
+
+
+def run_benchmarks(names: list[str] | None = None, *, quick: bool = False) -> list[dict]:
+    names = list(names or REGISTRY)
+    unknown = [n for n in names if n not in REGISTRY]
+    if unknown:
+        raise ValueError(f"bench: expected benchmark names among {', '.join(REGISTRY)}, got {', '.join(unknown)}")
+    results: list[dict] = []
+    for n in names:
+        results.extend(_resolve(n)(quick=quick))
+    return results

@@ -1,0 +1,84 @@
+"""The ``tdcr`` command line: thin wrappers over the experiments' ``run`` functions."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from plants.config_io import ConfigError
+
+
+def _robot(args: argparse.Namespace):
+    from plants.robot import RobotConfig
+
+    config = RobotConfig.from_toml(args.robot) if getattr(args, "robot", None) else RobotConfig()
+    if getattr(args, "modules", None) is not None:
+        config = config.with_modules(args.modules)
+    return config
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from experiments.simulate import run
+
+    summary = run(scenario=args.scenario, seconds=args.seconds, seed=args.seed, out=args.out,
+                  config=_robot(args), progress=not args.json and sys.stderr.isatty() or args.progress,
+                  plot=not args.no_plot)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        width = max(len(k) for k in summary)
+        for k, v in summary.items():
+            print(f"{k:<{width}}  {v}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from benchmarks import run_benchmarks
+
+    results = run_benchmarks(args.names, quick=args.quick)
+    for r in results:
+        print(f"{r['name']:<32} {r['value']:>14.6g} {r['unit']}")
+    if args.json:
+        print(json.dumps(results))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from plants.sim.scenarios import NAMES
+
+    p = argparse.ArgumentParser(prog="tdcr", description="Closed-loop control of a magnetic-inertial sensing TDCR.")
+    sub = p.add_subparsers(dest="verb", required=True)
+
+    s = sub.add_parser("simulate", help="run a scenario on the simulated robot; write a recording and a plot")
+    s.add_argument("--scenario", choices=NAMES, default="3d-curl")
+    s.add_argument("--seconds", type=float, default=20.0)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", default="runs/run.mcap", help="recording path (.mcap); the plot goes beside it (.png)")
+    s.add_argument("--robot", help="RobotConfig TOML file (defaults: the paper's robot)")
+    s.add_argument("--modules", type=int, help="override the number of sensing modules N")
+    s.add_argument("--no-plot", action="store_true")
+    s.add_argument("--progress", action="store_true", help="show progress even when not on a terminal")
+    s.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    s.set_defaults(func=_cmd_simulate)
+
+    b = sub.add_parser("bench", help="run benchmarks (all, or those named)")
+    b.add_argument("names", nargs="*")
+    b.add_argument("--json", action="store_true", help="end with one JSON list of {name, value, unit}")
+    b.add_argument("--quick", action="store_true", help="shorter runs (noisier figures)")
+    b.set_defaults(func=_cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, ValueError, FileNotFoundError) as err:
+        print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""The paper's four estimation scenarios (Experimental Setup), deterministic for a seed.
+
+* ``2d-curl``: slow single-tendon curls with bending held in a plane.
+* ``2d-obstacle``: the same against a box the estimator does not know of.
+* ``3d-curl``: single-tendon curls, freely suspended, in 3D.
+* ``3d-hand``: tendons slack (servos torque-off), a hand bending the chain in
+  3D past the actuated workspace, with some twist.
+
+A scenario builds its plant and then drives it once per attitude frame, as
+the paper's operator did: the active spool tracks
+p*(t) = p_0 + A/2 [1 - cos(2 pi t / T)] on its encoder (the paper's cyclic
+profile), the other servos are torque-off so their tendons pay out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from plants.robot import RobotConfig
+from plants.sim.model import Box
+from plants.sim.plant import HandForce, SimPlant
+
+NAMES = ("2d-curl", "2d-obstacle", "3d-curl", "3d-hand")
+
+
+@dataclass(frozen=True)
+class CurlProgram:
+    """Encoder tracking of p*(t) on one spool; the others torque-off."""
+
+    tendon: int
+    amplitude_rad: float
+    period_s: float
+    start_s: float = 1.0
+    gain_per_s: float = 4.0
+
+    def target_rad(self, t_s: float) -> float:
+        tau = max(0.0, t_s - self.start_s)
+        return 0.5 * self.amplitude_rad * (1.0 - np.cos(2 * np.pi * tau / self.period_s))
+
+    def target_rate_rad_s(self, t_s: float) -> float:
+        if t_s < self.start_s:
+            return 0.0
+        tau = t_s - self.start_s
+        return 0.5 * self.amplitude_rad * (2 * np.pi / self.period_s) * np.sin(2 * np.pi * tau / self.period_s)
+
+
+@dataclass(frozen=True)
+class HandProgram:
+    """Smooth random hand paths: each held module's target moves on a Lissajous curve."""
+
+    modules: tuple[int, ...]
+    rest_W: tuple[tuple[float, float, float], ...]
+    amplitude_m: tuple[float, float, float]
+    frequency_hz: tuple[float, float, float]
+    phase_rad: tuple[float, float, float]
+    twist_Nm: float
+    start_s: float = 1.0
+
+    def hand_at(self, t_s: float) -> HandForce | None:
+        if t_s < self.start_s:
+            return None
+        tau = t_s - self.start_s
+        ramp = min(1.0, tau / 2.0)
+        a, f, ph = (np.asarray(v) for v in (self.amplitude_m, self.frequency_hz, self.phase_rad))
+        offset = ramp * a * np.sin(2 * np.pi * f * tau + ph)
+        targets = tuple(tuple(np.asarray(r) + offset * (k + 1) / len(self.modules)) for k, r in enumerate(self.rest_W))
+        twist = ramp * self.twist_Nm * np.sin(2 * np.pi * 0.07 * tau)
+        # the twist torque acts about the chain's hanging axis
+        return HandForce(self.modules, torque_W=(0.0, 0.0, float(twist)), target_W=targets)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named plant setup and the program that drives it."""
+
+    name: str
+    planar: bool
+    obstacles: tuple[Box, ...]
+    curl: CurlProgram | None
+    hand: HandProgram | None
+
+    def make_plant(self, config: RobotConfig, seed: int, **kwargs) -> SimPlant:
+        plant = SimPlant(config, seed=seed, planar=self.planar, obstacles=self.obstacles, **kwargs)
+        self.start(plant)
+        return plant
+
+    def start(self, plant: SimPlant) -> None:
+        n = plant.config.tendons.count
+        if self.curl is not None:
+            enabled = np.zeros(n, dtype=bool)
+            enabled[self.curl.tendon] = True
+        else:
+            enabled = np.zeros(n, dtype=bool)
+        plant.set_torque_enabled(enabled)
+
+    def drive(self, plant: SimPlant, t_s: float, spool_position_rad: np.ndarray) -> None:
+        """Set the commands for the next frame from the encoder reading (called every frame)."""
+        n = plant.config.tendons.count
+        v = np.zeros(n)
+        if self.curl is not None:
+            c = self.curl
+            err = c.target_rad(t_s) - spool_position_rad[c.tendon]
+            v[c.tendon] = c.target_rate_rad_s(t_s) + c.gain_per_s * err
+        plant.command(v)
+        if self.hand is not None:
+            plant.set_hand(self.hand.hand_at(t_s))
+
+
+def build(name: str, config: RobotConfig, seed: int) -> Scenario:
+    """The scenario ``name`` for this robot, its free parameters drawn from ``seed``."""
+    if name not in NAMES:
+        raise ValueError(f"scenario: expected one of {', '.join(NAMES)}, got {name!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, NAMES.index(name)]))
+    L, N = config.pivot_spacing_m, config.n_modules
+    # tendon travel that bends every joint ~20 deg: N * r_t * 0.35 rad, on the spool radius
+    full = N * config.tendons.routing_radius_m * 0.35 / config.spool.radius_m
+    if name in ("2d-curl", "2d-obstacle"):
+        tendon = int(rng.choice([0, 2]))
+        curl = CurlProgram(tendon, amplitude_rad=float(full * rng.uniform(0.8, 1.0)), period_s=float(rng.uniform(12, 16)))
+        obstacles: tuple[Box, ...] = ()
+        if name == "2d-obstacle":
+            side = 1.0 if tendon == 0 else -1.0
+            x = side * float(rng.uniform(0.055, 0.07))
+            obstacles = (Box((x + side * 0.04, 0.0, -0.6 * N * L), (0.04, 0.08, 0.3 * N * L)),)
+        return Scenario(name, True, obstacles, curl, None)
+    if name == "3d-curl":
+        curl = CurlProgram(int(rng.integers(0, config.tendons.count)), amplitude_rad=float(full * rng.uniform(1.0, 1.3)),
+                           period_s=float(rng.uniform(10, 14)))
+        return Scenario(name, False, (), curl, None)
+    # 3d-hand: hold a middle and the tip module
+    mods = (max(1, N // 2), N)
+    rest = tuple((0.0, 0.0, -(m - 0.5) * L) for m in mods)
+    amp = tuple(float(a) for a in rng.uniform(0.5, 0.8, 3) * np.array([0.5, 0.5, 0.25]) * N * L)
+    freq = tuple(float(f) for f in rng.uniform(0.04, 0.09, 3))
+    phase = tuple(float(p) for p in rng.uniform(-np.pi, np.pi, 3))
+    hand = HandProgram(mods, rest, amp, freq, phase, twist_Nm=float(rng.uniform(0.01, 0.03)))
+    return Scenario(name, False, (), None, hand)

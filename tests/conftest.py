@@ -1,0 +1,14 @@
+import numpy as np
+import pytest
+
+from plants.robot import RobotConfig
+
+
+@pytest.fixture(scope="session")
+def config() -> RobotConfig:
+    return RobotConfig()
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
