@@ -150,7 +150,7 @@ class RecordingWriter:
             datatype, text = msgdef(name)
             self._schemas[cls] = (topic, self._writer.register_msgdef(datatype, text))
         meta = {"format_version": FORMAT_VERSION, **(metadata or {})}
-        self._writer._writer.add_metadata("tdcr", {k: v if isinstance(v, str) else json.dumps(v) for k, v in meta.items()})
+        self._writer._writer.add_metadata("tdcr", {k: json.dumps(v) for k, v in meta.items()})
         self.count = 0
         self._file.flush()
         self._flushed = self._file.tell()
@@ -232,11 +232,7 @@ def iter_records(path: str | Path, meta_out: dict | None = None, status: dict | 
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
             elif isinstance(rec, Metadata) and meta_out is not None and rec.name == "tdcr":
-                for k, v in rec.metadata.items():
-                    try:
-                        meta_out[k] = json.loads(v)
-                    except json.JSONDecodeError:
-                        meta_out[k] = v
+                meta_out.update({k: json.loads(v) for k, v in rec.metadata.items()})
             elif isinstance(rec, Message):
                 ch = channels[rec.channel_id]
                 sch = schemas[ch.schema_id]
