@@ -32,8 +32,8 @@ class TendonConfig:
     routing_radius_m: float = field(default=0.020, metadata=bounds(0.002, 0.024, unit="m"))
     # estimate: braided line (0.3 mm UHMWPE, E ~ 100 GPa, ~0.3 m free length,
     # EA/l ~ 23 kN/m) in series with the flexure of 18 TPU disk edges at the
-    # holes and the spool wrap, which dominate: ~4 kN/m.
-    stiffness_N_per_m: float = field(default=4000.0, metadata=bounds(100.0, 1e6, unit="N/m"))
+    # holes and the spool wrap, which dominate: ~2 kN/m.
+    stiffness_N_per_m: float = field(default=2000.0, metadata=bounds(100.0, 1e6, unit="N/m"))
     # estimate: free slack at the zero spool position; the paper's PID has a
     # "slack take-up" phase, so the tendon is not taut at the start.
     initial_slack_m: float = field(default=0.0015, metadata=bounds(0.0, 0.02, unit="m"))
@@ -162,10 +162,8 @@ class RobotConfig:
     * ``joint_stiffness_Nm_per_rad``: a 5 mm TPU 90A neck (E ~ 26 MPa,
       I = pi d^4/64) bending over an effective ~6.5 mm: EI/l ~ 0.12 N m/rad.
     * ``bend_limit_rad``: where the hourglass stop engages, per hinge axis (x
-      and y), so a diagonal bend reaches sqrt(2) x 30 deg. The stop is soft:
-      it yields ~4 deg statically at the 30 N servo stall and up to ~12 deg
-      when a distal module swings into it (the paper's 3D curls reached
-      20-40 deg).
+      and y), so a diagonal bend reaches sqrt(2) x 30 deg. The stop is a stiff
+      soft constraint: it yields ~1 deg at the 30 N servo stall.
     * ``joint_damping_Nms_per_rad``: TPU loss factor ~0.3 around the module's
       first mode (k = 0.12 N m/rad, I ~ 2e-5 kg m^2): c = 2 zeta sqrt(k I) ~ 1e-3.
     """

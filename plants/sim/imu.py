@@ -16,19 +16,23 @@ from plants.robot import SensorConfig
 from plants.sim.spread import BoardSpread
 
 
-def rot_z(psi: float) -> np.ndarray:
+def rot_z(psi: np.ndarray) -> np.ndarray:
+    """Rotations about z by each angle (n,) -> (n, 3, 3)."""
     c, s = np.cos(psi), np.sin(psi)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = np.zeros((len(psi), 3, 3))
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1], out[:, 2, 2] = c, -s, s, c, 1.0
+    return out
 
 
-def small_rotation(rx: float, ry: float) -> np.ndarray:
-    """Rotation matrix of the rotation vector (rx, ry, 0) (exact Rodrigues)."""
-    theta = np.hypot(rx, ry)
-    if theta < 1e-12:
-        return np.eye(3)
-    k = np.array([rx, ry, 0.0]) / theta
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
+def small_rotations(rxy: np.ndarray) -> np.ndarray:
+    """Rotation matrices of the rotation vectors (rx, ry, 0), (n, 2) -> (n, 3, 3) (exact Rodrigues)."""
+    theta = np.hypot(rxy[:, 0], rxy[:, 1])
+    safe = np.where(theta > 1e-15, theta, 1.0)
+    kx, ky = rxy[:, 0] / safe, rxy[:, 1] / safe
+    K = np.zeros((len(theta), 3, 3))
+    K[:, 0, 2], K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = ky, -kx, -ky, kx
+    s, c = np.sin(theta)[:, None, None], (1 - np.cos(theta))[:, None, None]
+    return np.eye(3) + s * K + c * (K @ K)
 
 
 class GameRotationVector:
@@ -43,16 +47,15 @@ class GameRotationVector:
         self.travel_rad = np.zeros(n)
         self.tilt_rad = rng.normal(0.0, sensors.tilt_noise_rad, (n, 2))
 
-    def advance(self, dt_s: float, omega_norm_rad_s: np.ndarray) -> None:
-        """Accumulate heading drift over dt from each board's true angular speed (n_boards,)."""
-        if dt_s <= 0:
-            return
-        step = omega_norm_rad_s * dt_s
+    def advance(self, dt_s: np.ndarray, omega_norm_rad_s: np.ndarray) -> None:
+        """Accumulate each board's heading drift over its own dt (n_boards,) at its true angular speed (n_boards,)."""
+        dt = np.maximum(np.broadcast_to(np.asarray(dt_s, dtype=float), self.heading_rad.shape), 0.0)
+        step = omega_norm_rad_s * dt
         self.travel_rad += step
-        self.heading_rad += self.spread.drift_per_rad * step + self.spread.rest_drift_rad_s * dt_s
-        a = np.exp(-dt_s / self.sensors.tilt_noise_tau_s)
+        self.heading_rad += self.spread.drift_per_rad * step + self.spread.rest_drift_rad_s * dt
+        a = np.exp(-dt / self.sensors.tilt_noise_tau_s)[:, None]
         self.tilt_rad = a * self.tilt_rad + np.sqrt(1 - a * a) * self.rng.normal(0.0, self.sensors.tilt_noise_rad, self.tilt_rad.shape)
 
-    def report_matrix(self, board: int, R_WS: np.ndarray) -> np.ndarray:
-        """R_GS of one board given its true attitude R_WS (3, 3)."""
-        return rot_z(self.heading_rad[board]) @ small_rotation(*self.tilt_rad[board]) @ R_WS
+    def report_matrices(self, R_WS: np.ndarray) -> np.ndarray:
+        """R_GS of every board given their true attitudes R_WS (n_boards, 3, 3)."""
+        return rot_z(self.heading_rad) @ small_rotations(self.tilt_rad) @ R_WS

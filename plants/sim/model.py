@@ -8,8 +8,9 @@ between them) and an optional hinge about local z (twist). Its two disks sit
 pivot. Four spatial tendons run through holes on the routing radius in
 every disk and end on the tip disk; each has a dead-band spring (length
 spring range [0, rest]) so that it pulls when longer than its rest length
-and goes slack, pushing nothing, when shorter. The spools set the rest
-lengths at run time.
+and goes slack, pushing nothing, when shorter. Each tendon starts on a spool
+slider above the base: the servo winds it by raising the slider, all inside
+MuJoCo (no per-step Python).
 """
 
 from __future__ import annotations
@@ -23,9 +24,24 @@ from scipy.spatial.transform import Rotation
 from plants.robot import RobotConfig
 from plants.sim.spread import BoardSpread
 
-#: physics step. The stiffest modes (tendon on the distal module, ~50 Hz; the
-#: armature-slowed axial slide, ~22 Hz) stay well inside the stability bound of
-#: the implicit-in-velocity integrator at 4 ms (checked by the 30 min test).
+#: spool slider: height of the tendon's end above the base holes
+SPOOL_HEIGHT_M = 0.05
+#: tension at which a torque-off servo is back-driven (estimate: 272:1 spur gearbox)
+BACKDRIVE_TENSION_N = 0.5
+#: the servo as a position loop on its integrated goal velocity: 0.5 mm of lag
+#: at 10 N, a ~30 Hz loop with the slider's 0.5 kg (numerical) armature,
+#: overdamped; the current limit caps its force at the stall tension
+SPOOL_KP_N_PER_M = 20000.0
+SPOOL_KV_N_S_PER_M = 280.0
+SPOOL_ARMATURE_KG = 0.5
+#: torque off, the gearbox back-drives viscously (plus its Coulomb friction):
+#: paying out 30 mm/s costs ~0.6 N of tension
+SPOOL_FREE_DAMPING_N_S_PER_M = 20.0
+
+#: physics step. The stiffest modes (a tendon on the distal module, ~50 Hz; the
+#: armature-slowed axial slide and twist) stay inside the stability bound of
+#: the implicit-in-velocity integrator at 4 ms, also with every joint at its
+#: stop and the servo stalled (checked by the tests).
 TIMESTEP_S = 0.004
 
 
@@ -49,6 +65,9 @@ class ModelIndex:
     twist_qpos: np.ndarray        # (N,) or empty
     slide_qpos: np.ndarray        # (N,) or empty
     tendon_ids: np.ndarray        # (n_tendons,)
+    spool_qpos: np.ndarray        # (n_tendons,) slider positions (m, winding positive)
+    spool_dof: np.ndarray         # (n_tendons,)
+    spool_actuators: np.ndarray   # (n_tendons,)
     payload_body: int
     accel_adr: np.ndarray         # (N + 1,) sensordata address of each board's accelerometer
     gyro_adr: np.ndarray          # (N + 1,)
@@ -93,7 +112,7 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
         '<default>',
         f'  <joint stiffness="{config.joint_stiffness_Nm_per_rad}" damping="{config.joint_damping_Nms_per_rad}" '
         f'frictionloss="{config.tendons.joint_friction_Nm}" solreflimit="0.008 1" '
-        'solimplimit="0.95 0.995 0.0005"/>',  # the hardest stable stop: yields ~4 deg at the 30 N stall
+        'solimplimit="0.95 0.995 0.0005"/>',  # a stiff stop: yields ~1 deg at the 30 N stall
         '  <geom contype="2" conaffinity="0" friction="0.8 0.005 0.0001" solref="0.004 1"/>',
         '</default>',
         '<worldbody>',
@@ -102,6 +121,16 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
     for i, box in enumerate(obstacles):
         out.append(f'  <geom name="obstacle{i}" type="box" pos="{_vec(box.center_W)}" size="{_vec(box.half_size_m)}" '
                    'contype="0" conaffinity="2" rgba="0.6 0.5 0.4 1"/>')
+    # spools: each winds its tendon onto the servo horn; modelled as a slider
+    # carrying the tendon's end straight above its base hole, moved by a
+    # position servo on the integrated goal velocity (Dynamixel velocity mode)
+    for k, (hx, hy) in enumerate(hole):
+        out.append(f'  <body name="spool{k}" pos="{hx} {hy} {SPOOL_HEIGHT_M}" gravcomp="1">')
+        out.append(f'    <joint name="spool{k}" type="slide" axis="0 0 1" stiffness="0" damping="0" '
+                   f'frictionloss="{BACKDRIVE_TENSION_N}" armature="{SPOOL_ARMATURE_KG}"/>')
+        out.append('    <geom type="sphere" size="0.002" mass="0.001" contype="0" conaffinity="0"/>')
+        out.append(f'    <site name="t{k}_spool" pos="0 0 0"/>')
+        out.append('  </body>')
     # base: fixed, pivot p_0 at the origin, its lower disk just above p_0
     out.append('  <body name="m0" pos="0 0 0">')
     out.append(f'    <geom type="cylinder" size="{disk_r} {t / 2}" pos="0 0 {half_joint + t / 2}" contype="0" rgba=".3 .3 .3 1"/>')
@@ -145,12 +174,19 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
     out.append('<tendon>')
     for k in range(config.tendons.count):
         out.append(f'  <spatial name="tendon{k}" stiffness="{config.tendons.stiffness_N_per_m}" springlength="0 1" width="0.0008">')
+        out.append(f'    <site site="t{k}_spool"/>')
         out.append(f'    <site site="t{k}_0"/>')
         for i in range(1, config.n_modules + 1):
             out.append(f'    <site site="t{k}_{i}a"/>')
             out.append(f'    <site site="t{k}_{i}b"/>')
         out.append('  </spatial>')
     out.append('</tendon>')
+    out.append('<actuator>')
+    stall = config.spool.stall_tension_N
+    for k in range(config.tendons.count):
+        out.append(f'  <intvelocity name="spool{k}" joint="spool{k}" kp="{SPOOL_KP_N_PER_M}" kv="{SPOOL_KV_N_S_PER_M}" '
+                   f'actrange="-1 1" forcelimited="true" forcerange="{-stall} {stall}"/>')
+    out.append('</actuator>')
     out.append('<sensor>')
     for i in range(config.n_boards):
         out.append(f'  <accelerometer name="acc{i}" site="board{i}"/>')
@@ -180,6 +216,10 @@ def compile_model(config: RobotConfig, spread: BoardSpread, *, planar: bool = Fa
     acc = np.array([model.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, f"acc{i}")] for i in range(n + 1)])
     gyr = np.array([model.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, f"gyr{i}")] for i in range(n + 1)])
     payload = name(mujoco.mjtObj.mjOBJ_BODY, "payload")
-    index = ModelIndex(body_ids, sites, bend_qpos, bend_dof, bend_j, twist_qpos, slide_qpos, tendons, payload,
-                       acc, gyr, planar, list(obstacles))
+    spool_j = [name(J, f"spool{k}") for k in range(config.tendons.count)]
+    spool_qpos = np.array([model.jnt_qposadr[j] for j in spool_j])
+    spool_dof = np.array([model.jnt_dofadr[j] for j in spool_j])
+    spool_act = np.array([name(mujoco.mjtObj.mjOBJ_ACTUATOR, f"spool{k}") for k in range(config.tendons.count)])
+    index = ModelIndex(body_ids, sites, bend_qpos, bend_dof, bend_j, twist_qpos, slide_qpos, tendons, spool_qpos,
+                       spool_dof, spool_act, payload, acc, gyr, planar, list(obstacles))
     return model, index

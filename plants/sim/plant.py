@@ -23,10 +23,11 @@ from plants.sim.model import Box
 from plants.sim.spool import SpoolBank
 from plants.sim.spread import sample_spread
 
+#: how far the servo's set point may lead its stalled spool (m of tendon)
+SPOOL_WINDUP_M = 0.002
+
 #: servo gear ratio of the XM540-W270: the rotor magnet turns this much faster than the spool
 MOTOR_GEAR_RATIO = 272.5
-#: tension at which a torque-disabled servo is back-driven (estimate: 272:1 spur gearbox)
-BACKDRIVE_TENSION_N = 0.5
 
 
 @dataclass(frozen=True)
@@ -86,16 +87,16 @@ class SimPlant:
         self.data = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, self.data)
         self.dt_s = float(self.model.opt.timestep)
-        self.tendon_ref_length_m = self.data.ten_length.copy()  # straight, at spool 0
+        # each tendon's spring engages past its straight length plus the initial slack
+        self.model.tendon_lengthspring[:, 1] = self.data.ten_length + cfg.tendons.initial_slack_m
         self.spools = SpoolBank(cfg.spool, cfg.tendons.count)
-        self._apply_spools()
+        self._spool_servo(self.spools.torque_enabled)
         self.imu = GameRotationVector(cfg.sensors, self.spread, self.rng)
         self.mags = MagnetometerBank(cfg.sensors, self.spread, self.rng)
         self.timing = schedule.Timing.from_bus(cfg.bus, cfg.n_boards)
         self._events = schedule.events(cfg.bus, cfg.n_boards)
         self._next_event = next(self._events)
         self.t_phys_s = 0.0
-        self._t_sensors_s = 0.0
         tick = self.timing.tick_s
         self._truth_period = max(1, int(round(1.0 / (self.truth_rate_hz * tick))))
         self._spool_period = max(1, int(round(1.0 / (self.spool_rate_hz * tick))))
@@ -103,6 +104,7 @@ class SimPlant:
         self._spool_tick = 0
         self._frame = self._empty_frame()
         self._pending: list = []
+        self._last_block_t = np.zeros(cfg.n_boards)
         self.hand: HandForce | None = None
         self.tip_load_kg = 0.0
         self._active_coil = -1
@@ -133,6 +135,7 @@ class SimPlant:
     def set_torque_enabled(self, enabled: np.ndarray) -> None:
         """Torque Enable per servo; a disabled spool is paid out freely by its tendon."""
         self.spools.set_torque_enabled(enabled)
+        self._spool_servo(self.spools.torque_enabled)
 
     def attach_tip_load(self, mass_kg: float | None = None) -> None:
         """Hang a load (default ``config.tip_load_kg``, 500 g) on the tip, at run time."""
@@ -159,25 +162,36 @@ class SimPlant:
         self.data.xfrc_applied[:] = 0.0
 
     # --- physics ----------------------------------------------------------
-    def tendon_rest_length_m(self) -> np.ndarray:
-        return self.tendon_ref_length_m + self.config.tendons.initial_slack_m - self.config.spool.radius_m * self.spools.position_rad
-
     def tendon_tension_N(self) -> np.ndarray:
         stretch = self.data.ten_length - self.model.tendon_lengthspring[:, 1]
         return self.config.tendons.stiffness_N_per_m * np.maximum(stretch, 0.0)
 
-    def _apply_spools(self) -> None:
-        self.model.tendon_lengthspring[:, 1] = self.tendon_rest_length_m()
+    def _spool_servo(self, enabled: np.ndarray) -> None:
+        """Torque Enable in the physics: the servo loop on or off (then only backdrive friction)."""
+        a = self.index.spool_actuators
+        on = enabled.astype(float)
+        self.model.actuator_gainprm[a, 0] = _model.SPOOL_KP_N_PER_M * on
+        self.model.actuator_biasprm[a, 1] = -_model.SPOOL_KP_N_PER_M * on
+        self.model.actuator_biasprm[a, 2] = -_model.SPOOL_KV_N_S_PER_M * on
+        self.model.dof_damping[self.index.spool_dof] = _model.SPOOL_FREE_DAMPING_N_S_PER_M * (1.0 - on)
+        # a servo switched on holds where its spool is
+        self.data.act[self.model.actuator_actadr[a]] = self.data.qpos[self.index.spool_qpos]
 
-    def _pay_out_free_spools(self) -> None:
-        free = ~self.spools.torque_enabled
-        if not free.any():
-            return
-        rest = self.tendon_rest_length_m()
-        hold = self.data.ten_length - BACKDRIVE_TENSION_N / self.config.tendons.stiffness_N_per_m
-        new_rest = np.where(free, np.maximum(rest, hold), rest)
+    def _drive_spools(self, dt_s: float) -> None:
+        """Per event: the servos' velocity profile into the physics, and their true state out."""
+        d, ix, r = self.data, self.index, self.config.spool.radius_m
+        sp = self.spools
+        if sp.goal_velocity_rad_s.any() or sp.profile_velocity_rad_s.any():
+            d.ctrl[ix.spool_actuators] = r * sp.advance_profile(dt_s)
+            # the current limit stalls the servo; its set point may not run away from the spool
+            adr = self.model.actuator_actadr[ix.spool_actuators]
+            q = d.qpos[ix.spool_qpos]
+            d.act[adr] = np.clip(d.act[adr], q - SPOOL_WINDUP_M, q + SPOOL_WINDUP_M)
+
+    def _read_spools(self) -> None:
         r = self.config.spool.radius_m
-        self.spools.position_rad[:] = (self.tendon_ref_length_m + self.config.tendons.initial_slack_m - new_rest) / r
+        self.spools.position_rad[:] = self.data.qpos[self.index.spool_qpos] / r
+        self.spools.velocity_rad_s[:] = self.data.qvel[self.index.spool_dof] / r
 
     def _apply_hand(self) -> None:
         h = self.hand
@@ -196,25 +210,18 @@ class SimPlant:
             d.xfrc_applied[b, 3:] = h.torque_W
 
     def _step_physics_to(self, t_s: float) -> None:
-        while self.t_phys_s + self.dt_s <= t_s + 1e-12:
-            sp = self.spools
-            if sp.velocity_rad_s.any() or sp.goal_velocity_rad_s.any() or not sp.torque_enabled.all():
-                sp.advance(self.dt_s, self.tendon_tension_N())
-                self._pay_out_free_spools()
-                self._apply_spools()
+        n = int((t_s - self.t_phys_s) / self.dt_s + 1e-9)
+        if n <= 0:
+            return
+        self._drive_spools(n * self.dt_s)
+        if self.hand is not None:
             self._apply_hand()
-            mujoco.mj_step(self.model, self.data)
-            self.t_phys_s += self.dt_s
+        mujoco.mj_step(self.model, self.data, nstep=n)
+        self.t_phys_s += n * self.dt_s
+        self._read_spools()
         if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.all(np.isfinite(self.data.qpos)):
             raise FloatingPointError(f"simulation diverged at t = {self.t_phys_s:.3f} s (seed {self.seed}); "
                                      "MuJoCo reported an unstable acceleration")
-
-    def _sync_sensors(self, t_s: float) -> None:
-        dt = t_s - self._t_sensors_s
-        if dt > 0:
-            gyr = self.data.sensordata[self.index.gyro_adr[:, None] + np.arange(3)]
-            self.imu.advance(dt, np.linalg.norm(gyr, axis=1))
-            self._t_sensors_s = t_s
 
     # --- fields -------------------------------------------------------------
     def _site_poses(self, boards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -258,19 +265,26 @@ class SimPlant:
 
     # --- records ------------------------------------------------------------
     def _block(self, ev: schedule.BlockRead, t_s: float) -> AttitudeFrame | None:
-        """Latch one board's block; at the sweep's last block, finish the frame in one batch."""
+        """Latch one board's block; at the sweep's last block, finish the frame in one batch.
+
+        A block stores what the board's sensors see at its own read time (true
+        attitude, specific force, rate, and the inputs of a fresh magnetometer
+        conversion); the sensor models then run once per sweep, vectorized.
+        """
         b = ev.board
         f = self._frame
         s = self.index.board_site_ids[b]
-        R_WS = self.data.site_xmat[s].reshape(3, 3)
+        d = self.data
         f["t"][b] = t_s
-        f["R"][b] = self.imu.report_matrix(b, R_WS)
-        sd = self.data.sensordata
-        f["a"][b] = sd[self.index.accel_adr[b]:self.index.accel_adr[b] + 3]
-        f["g"][b] = sd[self.index.gyro_adr[b]:self.index.gyro_adr[b] + 3]
-        fresh, t_conv = self.mags.latch(np.array([b]), t_s)
-        if len(fresh):  # the conversion's inputs, evaluated in one batch at the sweep's end
-            self._pending.append((b, t_conv[0], self.data.site_xpos[s].copy(), R_WS.copy(), self.spools.position_rad.copy()))
+        f["R"][b] = d.site_xmat[s].reshape(3, 3)
+        a0, g0 = self.index.accel_adr[b], self.index.gyro_adr[b]
+        f["a"][b] = d.sensordata[a0:a0 + 3]
+        f["g"][b] = d.sensordata[g0:g0 + 3]
+        k = self.mags.conversion_index(b, t_s)
+        if k != self.mags.conversion[b]:  # a fresh conversion: keep its inputs
+            self.mags.conversion[b] = k
+            self._pending.append((b, self.mags.conversion_end_s(b, k), d.site_xpos[s].copy(), f["R"][b].copy(),
+                                  self.spools.position_rad.copy()))
         if not ev.last_in_sweep:
             return None
         if self._pending:
@@ -280,9 +294,11 @@ class SimPlant:
             self.mags.fill(boards, true_S)
             self._pending.clear()
         n, cfg, sp = self.config.n_boards, self.config.sensors, self.spread
+        self.imu.advance(f["t"] - self._last_block_t, np.linalg.norm(f["g"], axis=1))
+        self._last_block_t = f["t"].copy()
         accel = f["a"] + sp.accel_bias_S + self.rng.normal(0.0, cfg.accel_noise_m_s2, (n, 3))
         gyro = f["g"] + sp.gyro_bias_S + self.rng.normal(0.0, cfg.gyro_noise_rad_s, (n, 3))
-        quat = Rotation.from_matrix(f["R"]).as_quat()
+        quat = Rotation.from_matrix(self.imu.report_matrices(f["R"])).as_quat()
         return AttitudeFrame(t_s, f["t"].copy(), quat, accel, gyro, self.mags.values(np.arange(n)))
 
     def _mag_round(self, ev: schedule.MagPoll, t_s: float) -> MagRound:
@@ -322,7 +338,6 @@ class SimPlant:
         ev = self._next_event
         self._next_event = next(self._events)
         if isinstance(ev, schedule.BlockRead):
-            self._sync_sensors(t)
             return self._block(ev, t)
         if isinstance(ev, schedule.MagPoll):
             return self._mag_round(ev, t)

@@ -1,12 +1,13 @@
 """A bank of Dynamixel XM540-W270-R servos in velocity mode, one per tendon spool.
 
-A servo at its current limit stalls (see ``SpoolConfig.stall_tension_N``).
-
-Goal Velocity is clipped to the Velocity Limit; the present velocity moves
-toward it no faster than the profile acceleration; present position counts
-4096 ticks per turn and present velocity 0.229 rev/min units, as the
-registers report them. A servo with torque disabled turns freely: the plant
-lets the tendon pay it out (it never reels in by itself).
+The servo's own profile is kept here: Goal Velocity is clipped to the
+Velocity Limit and the profile velocity moves toward it no faster than the
+Profile Acceleration. The physics (``plants.sim.model``) winds the tendon at
+that velocity with a current-limited loop, so a servo stalls when its
+tendon pulls at ``stall_tension_N``. Present position counts 4096 ticks per
+turn and present velocity 0.229 rev/min units, as the registers report
+them. A servo with torque disabled turns freely when its tendon pulls past
+the gearbox's backdrive friction, and never reels in by itself.
 """
 
 from __future__ import annotations
@@ -17,7 +18,11 @@ from plants.robot import SpoolConfig
 
 
 class SpoolBank:
-    """State of ``n`` spools; angles positive when winding the tendon in."""
+    """Register-level state of ``n`` servos; angles positive when winding the tendon in.
+
+    ``position_rad`` and ``velocity_rad_s`` are the true spool state, written by
+    the plant from the physics after each step.
+    """
 
     def __init__(self, config: SpoolConfig, n: int) -> None:
         self.config = config
@@ -25,13 +30,8 @@ class SpoolBank:
         self.position_rad = np.zeros(n)
         self.velocity_rad_s = np.zeros(n)
         self.goal_velocity_rad_s = np.zeros(n)
+        self.profile_velocity_rad_s = np.zeros(n)
         self.torque_enabled = np.ones(n, dtype=bool)
-
-    def reset(self) -> None:
-        self.position_rad[:] = 0.0
-        self.velocity_rad_s[:] = 0.0
-        self.goal_velocity_rad_s[:] = 0.0
-        self.torque_enabled[:] = True
 
     def set_goal_velocity(self, velocity_rad_s: np.ndarray) -> None:
         """Write Goal Velocity (rad/s) to every servo, clipped to the limit like the firmware."""
@@ -48,24 +48,15 @@ class SpoolBank:
         if e.shape != (self.n,):
             raise ValueError(f"torque enable: expected {self.n} flags, got shape {np.shape(enabled)}")
         self.torque_enabled[:] = e
-        self.velocity_rad_s[~e] = 0.0
+        self.profile_velocity_rad_s[~e] = 0.0
 
-    def advance(self, dt_s: float, tension_N: np.ndarray | None = None) -> None:
-        """Integrate velocity (acceleration-limited) and position over dt for enabled servos.
-
-        A servo whose tendon pulls at or above ``stall_tension_N`` stalls: it
-        cannot wind further (its current limit), though it can still pay out.
-        """
-        dv_max = self.config.acceleration_limit_rad_s2 * dt_s
-        target = np.where(self.torque_enabled, self.goal_velocity_rad_s, 0.0)
-        if tension_N is not None:
-            stalled = tension_N >= self.config.stall_tension_N
-            target = np.where(stalled, np.minimum(target, 0.0), target)
-            self.velocity_rad_s[:] = np.where(stalled, np.minimum(self.velocity_rad_s, 0.0), self.velocity_rad_s)
-        v_new = self.velocity_rad_s + np.clip(target - self.velocity_rad_s, -dv_max, dv_max)
-        on = self.torque_enabled
-        self.position_rad[on] += 0.5 * (self.velocity_rad_s[on] + v_new[on]) * dt_s
-        self.velocity_rad_s[:] = np.where(on, v_new, 0.0)
+    def advance_profile(self, dt_s: float) -> np.ndarray:
+        """Move the profile velocity toward the goal over dt (acceleration-limited); return it."""
+        dv = self.config.acceleration_limit_rad_s2 * dt_s
+        target = self.goal_velocity_rad_s * self.torque_enabled
+        p = self.profile_velocity_rad_s
+        p += np.clip(target - p, -dv, dv)
+        return p
 
     # --- register views ---------------------------------------------------
     def present_position_ticks(self) -> np.ndarray:

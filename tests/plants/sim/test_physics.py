@@ -46,8 +46,8 @@ def test_joint_limits_hold_under_a_hard_pull(config):
     plant = SimPlant(config, seed=6)
     records = wind(plant, 1, 3.0, 6.0)  # far past the workspace: every joint at its stop
     assert plant.tendon_tension_N()[1] <= config.spool.stall_tension_N * 1.2  # the servo stalled
-    # the stop is a soft constraint: it yields a few degrees at the stall tension
-    lim = config.bend_limit_rad + np.radians(5.0)
+    # the stop is a stiff soft constraint: it yields a degree or three at the stall tension
+    lim = config.bend_limit_rad + np.radians(3.0)
     q = plant.data.qpos[plant.index.bend_qpos[plant.index.bend_qpos >= 0]]
     assert np.abs(q).max() < lim
     bends = [relative_bends_rad(r).max() for r in records if isinstance(r, GroundTruth)]
@@ -94,17 +94,12 @@ def test_single_joint_static_equilibrium(config):
 
 
 def test_thirty_minutes_at_the_defaults_stay_finite_and_within_limits(config):
-    """Cyclic curls for 30 min of simulated time (the paper's static-hold length).
-
-    The 30 deg stop is soft (see RobotConfig.bend_limit_rad): a distal module
-    swinging into it overshoots by up to ~12 deg, as the paper's 3D curls
-    reached 40 deg; it never passes 45 deg.
-    """
+    """Cyclic curls into the joint stops for 30 min of simulated time (the paper's static-hold length)."""
     from plants.sim import scenarios
 
     sc = scenarios.build("3d-curl", config, seed=11)
     plant = sc.make_plant(config, seed=11, truth_rate_hz=10.0)
-    lim = np.radians(45.0)
+    lim = config.bend_limit_rad + np.radians(2.0)
     spool = np.zeros(config.tendons.count)
     worst = 0.0
     while plant.time_s < 1800.0:

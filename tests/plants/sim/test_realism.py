@@ -66,5 +66,6 @@ def test_planar_and_realism_off_models_have_fewer_dofs(config):
     full, _ = compile_model(config, spread)
     bare, _ = compile_model(quiet(config, twist=False, axial_compression=False), spread)
     planar, _ = compile_model(config, spread, planar=True)
-    assert full.nv == 4 * config.n_modules and bare.nv == 2 * config.n_modules
-    assert planar.nv == 2 * config.n_modules  # slide + one hinge
+    spools = config.tendons.count
+    assert full.nv == 4 * config.n_modules + spools and bare.nv == 2 * config.n_modules + spools
+    assert planar.nv == 2 * config.n_modules + spools  # slide + one hinge
