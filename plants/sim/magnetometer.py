@@ -45,15 +45,8 @@ class MagnetometerBank:
         coil, t_on, _ = self.pulse
         self.pulse = (coil, t_on, t_s)
 
-    def conversion_index(self, board: int, t_s: float) -> int:
-        """Index of the latest conversion of ``board`` finished by ``t_s``."""
-        return int((t_s - self.phase_s[board]) // self.period_s)
-
-    def conversion_end_s(self, board: int, k: int) -> float:
-        return float(self.phase_s[board] + k * self.period_s)
-
-    def latch(self, boards: np.ndarray, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Which of ``boards`` finished a new conversion since their last read, and when.
+    def latch(self, boards: np.ndarray, t_s: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which of ``boards`` (read at ``t_s``, one time or one per board) finished a new conversion since their last read, and when.
 
         Returns the fresh boards (m,) and their conversion end times (m,); their
         values must then be supplied with :meth:`fill` before they are read.

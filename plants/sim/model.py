@@ -38,6 +38,9 @@ SPOOL_ARMATURE_KG = 0.5
 #: paying out 30 mm/s costs ~0.6 N of tension
 SPOOL_FREE_DAMPING_N_S_PER_M = 20.0
 
+#: stiffness of a hand's grip as a constraint time constant (soft: ~a hand)
+HAND_TIMECONST_S = 0.05
+
 #: physics step. The stiffest modes (a tendon on the distal module, ~50 Hz; the
 #: armature-slowed axial slide and twist) stay inside the stability bound of
 #: the implicit-in-velocity integrator at 4 ms, also with every joint at its
@@ -51,6 +54,36 @@ class Box:
 
     center_W: tuple[float, float, float]
     half_size_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SensorLayout:
+    """Column indices into one step's ``sensordata`` row, each an index array."""
+
+    accel: np.ndarray       # (N + 1, 3) specific force in each board frame
+    gyro: np.ndarray        # (N + 1, 3)
+    board_pos: np.ndarray   # (N + 1, 3) board site positions, world
+    board_quat: np.ndarray  # (N + 1, 4) board site orientations, world, w x y z
+    pivots: np.ndarray      # (N + 1, 3) p_0..p_N, world
+    body_quat: np.ndarray   # (N + 1, 4) bodies 0..N, w x y z
+    tendon_len: np.ndarray  # (n_tendons,)
+    spool_pos: np.ndarray   # (n_tendons,) slider position, m
+    spool_vel: np.ndarray   # (n_tendons,)
+
+    @classmethod
+    def of(cls, model: mujoco.MjModel, config: RobotConfig) -> "SensorLayout":
+        def cols(name: str) -> np.ndarray:
+            sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+            return model.sensor_adr[sid] + np.arange(model.sensor_dim[sid])
+
+        nb, nt = config.n_boards, config.tendons.count
+        return cls(
+            np.array([cols(f"acc{i}") for i in range(nb)]), np.array([cols(f"gyr{i}") for i in range(nb)]),
+            np.array([cols(f"bpos{i}") for i in range(nb)]), np.array([cols(f"bquat{i}") for i in range(nb)]),
+            np.array([cols(f"pivot{i}") for i in range(nb)]), np.array([cols(f"body{i}") for i in range(nb)]),
+            np.concatenate([cols(f"tlen{k}") for k in range(nt)]), np.concatenate([cols(f"spos{k}") for k in range(nt)]),
+            np.concatenate([cols(f"svel{k}") for k in range(nt)]),
+        )
 
 
 @dataclass
@@ -69,8 +102,9 @@ class ModelIndex:
     spool_dof: np.ndarray         # (n_tendons,)
     spool_actuators: np.ndarray   # (n_tendons,)
     payload_body: int
-    accel_adr: np.ndarray         # (N + 1,) sensordata address of each board's accelerometer
-    gyro_adr: np.ndarray          # (N + 1,)
+    sensors: "SensorLayout"
+    hand_eq: np.ndarray           # (N,) equality ids of the hand grips on modules 1..N
+    hand_mocap: np.ndarray        # (N,) mocap indices of the hand targets
     planar: bool = False
     obstacles: list[Box] = field(default_factory=list)
 
@@ -118,6 +152,10 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
         '<worldbody>',
         '  <light pos="0 0.4 0.4" dir="0 -1 -1"/>',
     ]
+    # a hand target per module: a mocap body the module's centre of mass is
+    # pulled to by a soft connect constraint, inactive until a hand grips
+    for i in range(1, config.n_modules + 1):
+        out.append(f'  <body name="hand{i}" mocap="true" pos="0 0 {-(i - 1) * L - L / 2}"/>')
     for i, box in enumerate(obstacles):
         out.append(f'  <geom name="obstacle{i}" type="box" pos="{_vec(box.center_W)}" size="{_vec(box.half_size_m)}" '
                    'contype="0" conaffinity="2" rgba="0.6 0.5 0.4 1"/>')
@@ -181,6 +219,11 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
             out.append(f'    <site site="t{k}_{i}b"/>')
         out.append('  </spatial>')
     out.append('</tendon>')
+    out.append('<equality>')
+    for i in range(1, config.n_modules + 1):
+        out.append(f'  <connect name="hand{i}" body1="m{i}" body2="hand{i}" anchor="0 0 {-L / 2}" active="false" '
+                   f'solref="{HAND_TIMECONST_S} 1"/>')
+    out.append('</equality>')
     out.append('<actuator>')
     stall = config.spool.stall_tension_N
     for k in range(config.tendons.count):
@@ -188,9 +231,21 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
                    f'actrange="-1 1" forcelimited="true" forcerange="{-stall} {stall}"/>')
     out.append('</actuator>')
     out.append('<sensor>')
+    # everything the sensor models and the ground truth read, recorded every step
     for i in range(config.n_boards):
         out.append(f'  <accelerometer name="acc{i}" site="board{i}"/>')
         out.append(f'  <gyro name="gyr{i}" site="board{i}"/>')
+        out.append(f'  <framepos name="bpos{i}" objtype="site" objname="board{i}"/>')
+        out.append(f'  <framequat name="bquat{i}" objtype="site" objname="board{i}"/>')
+    for i in range(1, config.n_modules + 1):
+        out.append(f'  <framepos name="pivot{i - 1}" objtype="xbody" objname="m{i}"/>')
+    out.append(f'  <framepos name="pivot{config.n_modules}" objtype="xbody" objname="payload"/>')
+    for i in range(config.n_boards):
+        out.append(f'  <framequat name="body{i}" objtype="xbody" objname="m{i}"/>')
+    for k in range(config.tendons.count):
+        out.append(f'  <tendonpos name="tlen{k}" tendon="tendon{k}"/>')
+        out.append(f'  <jointpos name="spos{k}" joint="spool{k}"/>')
+        out.append(f'  <jointvel name="svel{k}" joint="spool{k}"/>')
     out.append('</sensor>')
     out.append('</mujoco>')
     return "\n".join(out)
@@ -213,13 +268,14 @@ def compile_model(config: RobotConfig, spread: BoardSpread, *, planar: bool = Fa
     twist_qpos = np.array([model.jnt_qposadr[j] for j in tw if j >= 0], dtype=int)
     slide_qpos = np.array([model.jnt_qposadr[j] for j in sl if j >= 0], dtype=int)
     tendons = np.array([name(mujoco.mjtObj.mjOBJ_TENDON, f"tendon{k}") for k in range(config.tendons.count)])
-    acc = np.array([model.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, f"acc{i}")] for i in range(n + 1)])
-    gyr = np.array([model.sensor_adr[name(mujoco.mjtObj.mjOBJ_SENSOR, f"gyr{i}")] for i in range(n + 1)])
+    layout = SensorLayout.of(model, config)
+    hand_eq = np.array([name(mujoco.mjtObj.mjOBJ_EQUALITY, f"hand{i}") for i in range(1, n + 1)])
+    hand_mocap = np.array([model.body_mocapid[name(mujoco.mjtObj.mjOBJ_BODY, f"hand{i}")] for i in range(1, n + 1)])
     payload = name(mujoco.mjtObj.mjOBJ_BODY, "payload")
     spool_j = [name(J, f"spool{k}") for k in range(config.tendons.count)]
     spool_qpos = np.array([model.jnt_qposadr[j] for j in spool_j])
     spool_dof = np.array([model.jnt_dofadr[j] for j in spool_j])
     spool_act = np.array([name(mujoco.mjtObj.mjOBJ_ACTUATOR, f"spool{k}") for k in range(config.tendons.count)])
     index = ModelIndex(body_ids, sites, bend_qpos, bend_dof, bend_j, twist_qpos, slide_qpos, tendons, spool_qpos,
-                       spool_dof, spool_act, payload, acc, gyr, planar, list(obstacles))
+                       spool_dof, spool_act, payload, layout, hand_eq, hand_mocap, planar, list(obstacles))
     return model, index

@@ -3,48 +3,58 @@
 It takes spool velocity commands and emits exactly the records the hardware
 stream delivers (``AttitudeFrame``, ``MagRound``, ``SpoolState``) with the
 master's stamps, plus ``GroundTruth`` at 100 Hz for evaluation only.
+
+How it runs: the physics advances in chunks (one attitude frame, ~60 ms),
+stepping inside MuJoCo and keeping every step's sensor row (board poses,
+specific force, rates, pivots, tendon lengths, spools). The bus events of the
+chunk then read the row of the step they fall in (a 4 ms zero-order hold),
+and the sensor models run vectorized per sweep and per magnetometer round.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
 from plants.robot import RobotConfig
+from plants.sim import model as _model
 from plants.sim import schedule
 from plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
 from plants.sim.imu import GameRotationVector
 from plants.sim.magnetometer import MagnetometerBank
-from plants.sim import model as _model
 from plants.sim.model import Box
 from plants.sim.spool import SpoolBank
 from plants.sim.spread import sample_spread
 
-#: how far the servo's set point may lead its stalled spool (m of tendon)
-SPOOL_WINDUP_M = 0.002
-
 #: servo gear ratio of the XM540-W270: the rotor magnet turns this much faster than the spool
 MOTOR_GEAR_RATIO = 272.5
+#: how far the servo's set point may lead its stalled spool (m of tendon)
+SPOOL_WINDUP_M = 0.002
 
 
 @dataclass(frozen=True)
 class HandForce:
     """A hand disturbance on chosen modules (1..N).
 
-    Either a constant world force/torque (``force_W``, ``torque_W``) or, when
-    ``target_W`` is given, a spring-damper pulling each module's centre of
-    mass toward its target (a hand guiding the pose).
+    A constant world force and torque on each module's centre of mass
+    (``force_W``, ``torque_W``) and, when ``target_W`` is given, a grip that
+    pulls each module's centre of mass toward its target (a soft constraint
+    with the model's ``HAND_TIMECONST_S``, like a hand guiding the pose).
     """
 
     modules: tuple[int, ...]
     force_W: tuple[float, float, float] = (0.0, 0.0, 0.0)
     torque_W: tuple[float, float, float] = (0.0, 0.0, 0.0)
     target_W: tuple[tuple[float, float, float], ...] | None = None
-    stiffness_N_per_m: float = 200.0
-    damping_N_s_per_m: float = 4.0
+
+
+def _quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(n, 4) unit quaternions, scalar first (MuJoCo's order) -> (n, 3, 3)."""
+    return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
 
 
 class SimPlant:
@@ -58,12 +68,16 @@ class SimPlant:
     obstacles : boxes in the world the robot may touch
     truth_rate_hz : ground-truth rate (motion capture: 100 Hz)
     spool_rate_hz : servo state polling rate (the paper: 50 Hz)
+    coil_field : a prebuilt fast coil model to share between plants
     """
 
     def __init__(self, config: RobotConfig | None = None, *, seed: int = 0, planar: bool = False,
                  obstacles: tuple[Box, ...] = (), truth_rate_hz: float = 100.0, spool_rate_hz: float = 50.0,
                  coil_field: FastCoilField | None = None) -> None:
         self.config = config or RobotConfig()
+        for name, rate in (("truth_rate_hz", truth_rate_hz), ("spool_rate_hz", spool_rate_hz)):
+            if not np.isfinite(rate) or rate <= 0:
+                raise ValueError(f"{name}: expected a positive rate in Hz, got {rate!r}")
         self.seed = seed
         self.planar = planar
         self.obstacles = tuple(obstacles)
@@ -79,8 +93,7 @@ class SimPlant:
         if seed is not None:
             self.seed = seed
         cfg = self.config
-        root = np.random.SeedSequence(self.seed)
-        spread_seed, noise_seed = root.spawn(2)
+        spread_seed, noise_seed = np.random.SeedSequence(self.seed).spawn(2)
         self.spread = sample_spread(cfg, np.random.default_rng(spread_seed))
         self.rng = np.random.default_rng(noise_seed)
         self.model, self.index = _model.compile_model(cfg, self.spread, planar=self.planar, obstacles=self.obstacles)
@@ -96,18 +109,20 @@ class SimPlant:
         self.timing = schedule.Timing.from_bus(cfg.bus, cfg.n_boards)
         self._events = schedule.events(cfg.bus, cfg.n_boards)
         self._next_event = next(self._events)
-        self.t_phys_s = 0.0
         tick = self.timing.tick_s
         self._truth_period = max(1, int(round(1.0 / (self.truth_rate_hz * tick))))
         self._spool_period = max(1, int(round(1.0 / (self.spool_rate_hz * tick))))
         self._truth_tick = 0
         self._spool_tick = 0
-        self._frame = self._empty_frame()
-        self._pending: list = []
-        self._last_block_t = np.zeros(cfg.n_boards)
+        self.t_phys_s = 0.0
+        self._last_row = self.data.sensordata.copy()
+        self._last_row_t = 0.0
+        n = cfg.n_boards
+        self._sweep_rows = np.zeros((n, self.model.nsensordata))  # each block's sensor row
+        self._sweep_t = np.zeros(n)
+        self._last_block_t = np.zeros(n)
         self.hand: HandForce | None = None
         self.tip_load_kg = 0.0
-        self._active_coil = -1
         self.earth_W = cfg.sensors.earth_field_T * np.array(
             [np.cos(cfg.sensors.earth_inclination_rad), 0.0, -np.sin(cfg.sensors.earth_inclination_rad)])
         a = 2 * np.pi * np.arange(cfg.tendons.count) / cfg.tendons.count
@@ -115,16 +130,12 @@ class SimPlant:
                                             np.full(len(a), cfg.motor_height_m)])
         self._motor_radial = np.column_stack([np.cos(a), np.sin(a), np.zeros(len(a))])
         self._R_SC = self.spread.R_SC.as_matrix()
-        boards = np.arange(cfg.n_boards)
-        self._receivers = [boards[boards != c] for c in range(cfg.n_boards)]
-
-    def _empty_frame(self) -> dict:
-        n = self.config.n_boards
-        return {"t": np.zeros(n), "R": np.tile(np.eye(3), (n, 1, 1)), "a": np.zeros((n, 3)), "g": np.zeros((n, 3)),
-                "m": np.zeros((n, 3))}
+        boards = np.arange(n)
+        self._receivers = [boards[boards != c] for c in range(n)]
 
     @property
     def time_s(self) -> float:
+        """Simulated time (the physics may run up to one step ahead of the last record)."""
         return self.t_phys_s
 
     # --- inputs ---------------------------------------------------------
@@ -152,22 +163,37 @@ class SimPlant:
 
     def set_hand(self, hand: HandForce | None) -> None:
         """Apply (or with None, release) a hand disturbance."""
+        ix, d = self.index, self.data
         if hand is not None:
             bad = [m for m in hand.modules if not 1 <= m <= self.config.n_modules]
             if bad:
                 raise ValueError(f"hand: expected modules in 1..{self.config.n_modules}, got {bad}")
             if hand.target_W is not None and len(hand.target_W) != len(hand.modules):
                 raise ValueError(f"hand: expected one target per module ({len(hand.modules)}), got {len(hand.target_W)}")
+        d.xfrc_applied[:] = 0.0
+        d.eq_active[ix.hand_eq] = 0
         self.hand = hand
-        self.data.xfrc_applied[:] = 0.0
+        if hand is None:
+            return
+        for j, mod in enumerate(hand.modules):
+            b = ix.body_ids[mod]
+            d.xfrc_applied[b, :3] = hand.force_W
+            d.xfrc_applied[b, 3:] = hand.torque_W
+            if hand.target_W is not None:
+                d.mocap_pos[ix.hand_mocap[mod - 1]] = hand.target_W[j]
+                d.eq_active[ix.hand_eq[mod - 1]] = 1
 
     # --- physics ----------------------------------------------------------
     def tendon_tension_N(self) -> np.ndarray:
-        stretch = self.data.ten_length - self.model.tendon_lengthspring[:, 1]
+        """Tension of each tendon now (its dead-band spring's pull)."""
+        return self._tension(self.data.ten_length)
+
+    def _tension(self, length_m: np.ndarray) -> np.ndarray:
+        stretch = length_m - self.model.tendon_lengthspring[:, 1]
         return self.config.tendons.stiffness_N_per_m * np.maximum(stretch, 0.0)
 
     def _spool_servo(self, enabled: np.ndarray) -> None:
-        """Torque Enable in the physics: the servo loop on or off (then only backdrive friction)."""
+        """Torque Enable in the physics: the servo loop on, or off (then only backdrive friction)."""
         a = self.index.spool_actuators
         on = enabled.astype(float)
         self.model.actuator_gainprm[a, 0] = _model.SPOOL_KP_N_PER_M * on
@@ -177,58 +203,46 @@ class SimPlant:
         # a servo switched on holds where its spool is
         self.data.act[self.model.actuator_actadr[a]] = self.data.qpos[self.index.spool_qpos]
 
-    def _drive_spools(self, dt_s: float) -> None:
-        """Per event: the servos' velocity profile into the physics, and their true state out."""
-        d, ix, r = self.data, self.index, self.config.spool.radius_m
-        sp = self.spools
-        if sp.goal_velocity_rad_s.any() or sp.profile_velocity_rad_s.any():
-            d.ctrl[ix.spool_actuators] = r * sp.advance_profile(dt_s)
-            # the current limit stalls the servo; its set point may not run away from the spool
-            adr = self.model.actuator_actadr[ix.spool_actuators]
-            q = d.qpos[ix.spool_qpos]
-            d.act[adr] = np.clip(d.act[adr], q - SPOOL_WINDUP_M, q + SPOOL_WINDUP_M)
+    def _simulate(self, t_end_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Step past ``t_end_s``; the sensor rows and their times, the last row of the previous chunk first.
 
-    def _read_spools(self) -> None:
-        r = self.config.spool.radius_m
-        self.spools.position_rad[:] = self.data.qpos[self.index.spool_qpos] / r
-        self.spools.velocity_rad_s[:] = self.data.qvel[self.index.spool_dof] / r
-
-    def _apply_hand(self) -> None:
-        h = self.hand
-        if h is None:
-            return
-        d = self.data
-        for j, mod in enumerate(h.modules):
-            b = self.index.body_ids[mod]
-            if h.target_W is not None:
-                vel = np.empty(6)
-                mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_BODY, b, vel, 0)
-                f = h.stiffness_N_per_m * (np.asarray(h.target_W[j]) - d.xipos[b]) - h.damping_N_s_per_m * vel[3:]
-            else:
-                f = np.asarray(h.force_W)
-            d.xfrc_applied[b, :3] = f
-            d.xfrc_applied[b, 3:] = h.torque_W
-
-    def _step_physics_to(self, t_s: float) -> None:
-        n = int((t_s - self.t_phys_s) / self.dt_s + 1e-9)
-        if n <= 0:
-            return
-        self._drive_spools(n * self.dt_s)
-        if self.hand is not None:
-            self._apply_hand()
-        mujoco.mj_step(self.model, self.data, nstep=n)
+        A row holds what the sensors saw at the start of a step (MuJoCo
+        evaluates them before it integrates).
+        """
+        n = int(np.floor((t_end_s - self.t_phys_s) / self.dt_s + 1e-9)) + 1
+        if t_end_s < self.t_phys_s - 1e-12 or n <= 0:
+            return self._last_row[None, :], np.array([self._last_row_t])
+        d, m, ix = self.data, self.model, self.index
+        sp, r = self.spools, self.config.spool.radius_m
+        rows = np.empty((n + 1, m.nsensordata))
+        rows[0] = self._last_row
+        times = np.empty(n + 1)
+        times[0] = self._last_row_t
+        ramping = bool(np.any(sp.goal_velocity_rad_s * sp.torque_enabled != sp.profile_velocity_rad_s))
+        act = ix.spool_actuators
+        if not ramping:
+            d.ctrl[act] = r * sp.profile_velocity_rad_s
+        for j in range(1, n + 1):
+            if ramping:
+                d.ctrl[act] = r * sp.advance_profile(self.dt_s)
+            mujoco.mj_step(m, d)
+            rows[j] = d.sensordata
+            times[j] = self.t_phys_s + (j - 1) * self.dt_s
         self.t_phys_s += n * self.dt_s
-        self._read_spools()
-        if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.all(np.isfinite(self.data.qpos)):
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.all(np.isfinite(d.qpos)):
             raise FloatingPointError(f"simulation diverged at t = {self.t_phys_s:.3f} s (seed {self.seed}); "
                                      "MuJoCo reported an unstable acceleration")
+        # the current limit stalls a servo; its set point may not run away from the spool
+        adr = m.actuator_actadr[act]
+        q = d.qpos[ix.spool_qpos]
+        d.act[adr] = np.clip(d.act[adr], q - SPOOL_WINDUP_M, q + SPOOL_WINDUP_M)
+        lay = ix.sensors
+        sp.position_rad[:] = rows[-1, lay.spool_pos] / r
+        sp.velocity_rad_s[:] = rows[-1, lay.spool_vel] / r
+        self._last_row, self._last_row_t = rows[-1].copy(), times[-1]
+        return rows, times
 
     # --- fields -------------------------------------------------------------
-    def _site_poses(self, boards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Board positions (k, 3) and attitudes R_WS (k, 3, 3) in the world."""
-        s = self.index.board_site_ids[boards]
-        return self.data.site_xpos[s], self.data.site_xmat[s].reshape(-1, 3, 3)
-
     def _motor_field_W(self, p_W: np.ndarray, spool_rad: np.ndarray) -> np.ndarray:
         """Stray field of the servo rotor magnets at points (k, 3) for spool angles (k, n), (k, 3) T."""
         if not self.config.realism.motor_stray_field:
@@ -242,127 +256,128 @@ class SimPlant:
         b = 1e-7 * (3.0 * rhat * np.sum(rhat * m, axis=2, keepdims=True) - m) / rn**3
         return b.sum(axis=1)
 
-    def _true_fields_S(self, boards: np.ndarray, p_WS: np.ndarray, R_WS: np.ndarray, spool_rad: np.ndarray,
-                       t_conv_s: np.ndarray) -> np.ndarray:
-        """True field at the magnetometers of ``boards`` posed at (p_WS, R_WS), (k, 3) T in S.
+    def _true_fields_S(self, boards: np.ndarray, rows: np.ndarray, t_conv_s: np.ndarray) -> np.ndarray:
+        """True field at the magnetometers of ``boards``, each in the state of its row (k, nsensor), (k, 3) T in S.
 
-        Earth field, the servos' stray field at their spool angles ``spool_rad``
-        (k, n_tendons), and the latest pulse's coil weighted by how much of each
-        conversion window ``t_conv_s`` it was on.
+        Earth field, the servos' stray field at the rows' spool angles, and the
+        latest pulse's coil weighted by how much of each conversion window
+        ``t_conv_s`` it was on.
         """
+        lay = self.index.sensors
+        p_WS = rows[np.arange(len(boards))[:, None], lay.board_pos[boards]]
+        R_WS = _quat_wxyz_to_matrix(rows[np.arange(len(boards))[:, None], lay.board_quat[boards]])
         p_WM = p_WS + np.einsum("kij,kj->ki", R_WS, self.spread.mag_offset_S[boards])
-        field_W = self.earth_W[None, :] + self._motor_field_W(p_WM, spool_rad)
+        spool = rows[:, lay.spool_pos] / self.config.spool.radius_m
+        field_W = self.earth_W[None, :] + self._motor_field_W(p_WM, spool)
         frac = self.mags.coil_fractions(t_conv_s)
         coil = self.mags.pulse[0]
         if coil >= 0 and np.any(frac > 0):
-            (p_WSc,), (R_WSc,) = self._site_poses(np.array([coil]))
+            R_WSc = _quat_wxyz_to_matrix(rows[:, lay.board_quat[coil]])
+            p_WSc = rows[:, lay.board_pos[coil]]
             R_WC = R_WSc @ self._R_SC[coil]
             p_WC = p_WSc + R_WSc @ self.spread.coil_offset_S[coil]
-            p_C = (p_WM - p_WC) @ R_WC                                # rows: R_WC^T (p - c)
-            B_W = (self.coil_current_A * self.coil_field.field_C(p_C)) @ R_WC.T
+            p_C = np.einsum("kji,kj->ki", R_WC, p_WM - p_WC)            # R_WC^T (p - c)
+            B_W = np.einsum("kij,kj->ki", R_WC, self.coil_current_A * self.coil_field.field_C(p_C))
             field_W = field_W + np.where((boards != coil)[:, None], frac[:, None] * B_W, 0.0)
         return np.einsum("kji,kj->ki", R_WS, field_W)
 
-    # --- records ------------------------------------------------------------
-    def _block(self, ev: schedule.BlockRead, t_s: float) -> AttitudeFrame | None:
-        """Latch one board's block; at the sweep's last block, finish the frame in one batch.
-
-        A block stores what the board's sensors see at its own read time (true
-        attitude, specific force, rate, and the inputs of a fresh magnetometer
-        conversion); the sensor models then run once per sweep, vectorized.
-        """
-        b = ev.board
-        f = self._frame
-        s = self.index.board_site_ids[b]
-        d = self.data
-        f["t"][b] = t_s
-        f["R"][b] = d.site_xmat[s].reshape(3, 3)
-        a0, g0 = self.index.accel_adr[b], self.index.gyro_adr[b]
-        f["a"][b] = d.sensordata[a0:a0 + 3]
-        f["g"][b] = d.sensordata[g0:g0 + 3]
-        k = self.mags.conversion_index(b, t_s)
-        if k != self.mags.conversion[b]:  # a fresh conversion: keep its inputs
-            self.mags.conversion[b] = k
-            self._pending.append((b, self.mags.conversion_end_s(b, k), d.site_xpos[s].copy(), f["R"][b].copy(),
-                                  self.spools.position_rad.copy()))
-        if not ev.last_in_sweep:
-            return None
-        if self._pending:
-            boards = np.array([p[0] for p in self._pending])
-            true_S = self._true_fields_S(boards, np.array([p[2] for p in self._pending]), np.array([p[3] for p in self._pending]),
-                                         np.array([p[4] for p in self._pending]), np.array([p[1] for p in self._pending]))
-            self.mags.fill(boards, true_S)
-            self._pending.clear()
-        n, cfg, sp = self.config.n_boards, self.config.sensors, self.spread
-        self.imu.advance(f["t"] - self._last_block_t, np.linalg.norm(f["g"], axis=1))
-        self._last_block_t = f["t"].copy()
-        accel = f["a"] + sp.accel_bias_S + self.rng.normal(0.0, cfg.accel_noise_m_s2, (n, 3))
-        gyro = f["g"] + sp.gyro_bias_S + self.rng.normal(0.0, cfg.gyro_noise_rad_s, (n, 3))
-        quat = Rotation.from_matrix(self.imu.report_matrices(f["R"])).as_quat()
-        return AttitudeFrame(t_s, f["t"].copy(), quat, accel, gyro, self.mags.values(np.arange(n)))
-
-    def _mag_round(self, ev: schedule.MagPoll, t_s: float) -> MagRound:
-        boards = self._receivers[ev.coil]
-        fresh, t_conv = self.mags.latch(boards, t_s)
+    def _read_magnetometers(self, boards: np.ndarray, t_read_s: np.ndarray, rows: np.ndarray,
+                            times: np.ndarray) -> np.ndarray:
+        """The bits each of ``boards`` returns when read at ``t_read_s`` (k,), (k, 3) T."""
+        fresh, t_conv = self.mags.latch(boards, t_read_s)
         if len(fresh):
-            p_WS, R_WS = self._site_poses(fresh)
-            spool = np.broadcast_to(self.spools.position_rad, (len(fresh), len(self.spools.position_rad)))
-            self.mags.fill(fresh, self._true_fields_S(fresh, p_WS, R_WS, spool, t_conv))
-        return MagRound(t_s, ev.coil, boards.copy(), self.mags.values(boards))
+            at = np.clip(np.searchsorted(times, t_conv, side="right") - 1, 0, len(times) - 1)
+            self.mags.fill(fresh, self._true_fields_S(fresh, rows[at], t_conv))
+        return self.mags.values(boards)
 
-    def _truth(self, t_s: float) -> GroundTruth:
-        d, ix = self.data, self.index
-        pivots = np.vstack([d.xpos[ix.body_ids[1:]], d.xpos[ix.payload_body][None, :]])
-        quat_wxyz = d.xquat[ix.body_ids]
-        return GroundTruth(t_s, pivots.copy(), quat_wxyz[:, [1, 2, 3, 0]].copy(), self.tendon_tension_N())
+    # --- records ------------------------------------------------------------
+    def _finish_sweep(self, t_s: float, rows: np.ndarray, times: np.ndarray) -> AttitudeFrame:
+        """The frame of a sweep whose blocks latched their sensor rows in ``_sweep_rows``."""
+        n, cfg, sp, lay = self.config.n_boards, self.config.sensors, self.spread, self.index.sensors
+        b = np.arange(n)
+        mine = self._sweep_rows                                          # (boards, nsensor)
+        R_WS = _quat_wxyz_to_matrix(mine[b[:, None], lay.board_quat])
+        accel_true = mine[b[:, None], lay.accel]
+        gyro_true = mine[b[:, None], lay.gyro]
+        mag = self._read_magnetometers(b, self._sweep_t.copy(), rows, times)
+        self.imu.advance(self._sweep_t - self._last_block_t, np.linalg.norm(gyro_true, axis=1))
+        self._last_block_t = self._sweep_t.copy()
+        accel = accel_true + sp.accel_bias_S + self.rng.normal(0.0, cfg.accel_noise_m_s2, (n, 3))
+        gyro = gyro_true + sp.gyro_bias_S + self.rng.normal(0.0, cfg.gyro_noise_rad_s, (n, 3))
+        quat = Rotation.from_matrix(self.imu.report_matrices(R_WS)).as_quat()
+        return AttitudeFrame(t_s, self._sweep_t.copy(), quat, accel, gyro, mag)
 
-    def _spool_state(self, t_s: float) -> SpoolState:
+    def _truth(self, t_s: float, row: np.ndarray) -> GroundTruth:
+        lay = self.index.sensors
+        pivots = row[lay.pivots]
+        quat = row[lay.body_quat][:, [1, 2, 3, 0]]
+        return GroundTruth(t_s, pivots, quat, self._tension(row[lay.tendon_len]))
+
+    def _spool_state(self, t_s: float, row: np.ndarray) -> SpoolState:
+        lay, r = self.index.sensors, self.config.spool.radius_m
         sp = self.spools
-        return SpoolState(t_s, sp.reported_position_rad(), sp.reported_velocity_rad_s(),
+        ticks = np.round(row[lay.spool_pos] / r / (2 * np.pi) * sp.config.ticks_per_rev)
+        unit = sp.config.velocity_unit_rev_per_min * 2 * np.pi / 60.0
+        vel = np.round(row[lay.spool_vel] / r / unit) * unit
+        return SpoolState(t_s, ticks * (2 * np.pi / sp.config.ticks_per_rev), vel,
                           sp.goal_velocity_rad_s.copy(), sp.torque_enabled.copy())
 
-    def _peek_tick(self) -> int:
-        return min(self._next_event.tick, self._truth_tick, self._spool_tick)
+    def _run(self, events: list, end_tick: int) -> list[Record]:
+        """Simulate through ``end_tick`` and turn these bus events (and truth/spool ticks) into records."""
+        tick_s = self.timing.tick_s
+        rows, times = self._simulate(end_tick * tick_s)
 
-    def _process_next(self) -> Record | None:
-        """Advance to the next event of any kind and handle it; its record, if it makes one."""
-        tick = self._peek_tick()
-        t = tick * self.timing.tick_s
-        self._step_physics_to(t)
-        if tick == self._truth_tick:
+        def row_at(t: float) -> int:
+            return int(np.clip(np.searchsorted(times, t + 1e-12, side="right") - 1, 0, len(times) - 1))
+
+        timed: list[tuple[int, int, Record]] = []
+        while self._truth_tick <= end_tick:
+            t = self._truth_tick * tick_s
+            timed.append((self._truth_tick, 0, self._truth(t, rows[row_at(t)])))
             self._truth_tick += self._truth_period
-            return self._truth(t)
-        if tick == self._spool_tick:
+        while self._spool_tick <= end_tick:
+            t = self._spool_tick * tick_s
+            timed.append((self._spool_tick, 1, self._spool_state(t, rows[row_at(t)])))
             self._spool_tick += self._spool_period
-            return self._spool_state(t)
-        ev = self._next_event
-        self._next_event = next(self._events)
-        if isinstance(ev, schedule.BlockRead):
-            return self._block(ev, t)
-        if isinstance(ev, schedule.MagPoll):
-            return self._mag_round(ev, t)
-        if ev.on:
-            self.mags.coil_on(ev.coil, t)
-        else:
-            self.mags.coil_off(t)
-        return None
+        for ev in events:
+            t = ev.tick * tick_s
+            if isinstance(ev, schedule.BlockRead):
+                self._sweep_rows[ev.board] = rows[row_at(t)]
+                self._sweep_t[ev.board] = t
+                if ev.last_in_sweep:
+                    timed.append((ev.tick, 2, self._finish_sweep(t, rows, times)))
+            elif isinstance(ev, schedule.MagPoll):
+                boards = self._receivers[ev.coil]
+                t_read = np.full(len(boards), t)
+                timed.append((ev.tick, 2, MagRound(t, ev.coil, boards.copy(),
+                                                   self._read_magnetometers(boards, t_read, rows, times))))
+            elif ev.on:
+                self.mags.coil_on(ev.coil, t)
+            else:
+                self.mags.coil_off(t)
+        timed.sort(key=lambda x: (x[0], x[1]))
+        return [r for _, _, r in timed]
 
     def run_until(self, t_s: float) -> list[Record]:
         """All records stamped up to and including ``t_s``, in time order."""
+        end_tick = int(np.floor(t_s / self.timing.tick_s + 1e-9))
         out: list[Record] = []
-        while self._peek_tick() * self.timing.tick_s <= t_s:
-            r = self._process_next()
-            if r is not None:
-                out.append(r)
-        self._step_physics_to(t_s)
-        return out
+        while True:
+            events = []
+            while self._next_event.tick <= end_tick and len(events) < 4 * self.config.n_boards:
+                events.append(self._next_event)
+                self._next_event = next(self._events)
+            chunk_end = events[-1].tick if events and self._next_event.tick <= end_tick else end_tick
+            out.extend(self._run(events, chunk_end))
+            if chunk_end >= end_tick:
+                return out
 
     def next_frame(self) -> list[Record]:
         """Records up to and including the next AttitudeFrame (one control step)."""
-        out: list[Record] = []
+        events = []
         while True:
-            r = self._process_next()
-            if r is not None:
-                out.append(r)
-                if isinstance(r, AttitudeFrame):
-                    return out
+            ev = self._next_event
+            self._next_event = next(self._events)
+            events.append(ev)
+            if isinstance(ev, schedule.BlockRead) and ev.last_in_sweep:
+                return self._run(events, ev.tick)

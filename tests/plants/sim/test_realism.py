@@ -47,13 +47,9 @@ def test_manufacturing_spread_switch(config):
 def test_motor_stray_field_moves_with_the_spool_only_when_on(config):
     for on in (True, False):
         plant = SimPlant(quiet(config, motor_stray_field=on), seed=3)
-        boards = np.array([1, 2])
-        p, R = plant._site_poses(boards)
-        spool_a = np.zeros((2, 4))
-        spool_b = np.full((2, 4), 0.3)
-        t = np.array([-1.0, -1.0])
-        fa = plant._true_fields_S(boards, p, R, spool_a, t)
-        fb = plant._true_fields_S(boards, p, R, spool_b, t)
+        p_W = plant.data.site_xpos[plant.index.board_site_ids[[1, 2]]]
+        fa = plant._motor_field_W(p_W, np.zeros((2, 4)))
+        fb = plant._motor_field_W(p_W, np.full((2, 4), 0.3))
         change = np.linalg.norm(fa - fb, axis=1)
         if on:
             assert 0.5e-6 < change[0] < 30e-6 and change[1] < change[0]  # a few uT near the base, falling off
