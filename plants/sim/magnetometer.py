@@ -63,15 +63,18 @@ class MagnetometerBank:
         _, t_on, t_off = self.pulse
         return np.array([coil_fraction(t, self.sensors.mag_integration_s, t_on, t_off) for t in t_conv_s])
 
-    def fill(self, boards: np.ndarray, true_S: np.ndarray) -> None:
-        """Store the conversions of ``boards`` from the true field at each (m, 3) T."""
-        if len(boards) == 0:
-            return
+    def measure(self, boards: np.ndarray, true_S: np.ndarray) -> np.ndarray:
+        """The bits of conversions of ``boards`` (m,) of the true field at each (m, 3) T: iron, noise, LSB."""
         s = self.spread
         measured = np.einsum("kij,kj->ki", s.soft_iron[boards], true_S) + s.hard_iron_T[boards]
         measured = measured + self.rng.normal(0.0, self.sensors.mag_noise_T, measured.shape)
         lsb = self.sensors.mag_lsb_T
-        self.value_T[boards] = np.round(measured / lsb) * lsb if lsb > 0 else measured
+        return np.round(measured / lsb) * lsb if lsb > 0 else measured
+
+    def fill(self, boards: np.ndarray, true_S: np.ndarray) -> None:
+        """Store the conversions of ``boards`` from the true field at each (m, 3) T."""
+        if len(boards):
+            self.value_T[boards] = self.measure(boards, true_S)
 
     def values(self, boards: np.ndarray) -> np.ndarray:
         """The latest conversion of each board, (k, 3) T."""

@@ -218,16 +218,17 @@ class SimPlant:
         rows[0] = self._last_row
         times = np.empty(n + 1)
         times[0] = self._last_row_t
-        ramping = bool(np.any(sp.goal_velocity_rad_s * sp.torque_enabled != sp.profile_velocity_rad_s))
         act = ix.spool_actuators
-        if not ramping:
-            d.ctrl[act] = r * sp.profile_velocity_rad_s
+        profile = sp.profile_over_steps(n, self.dt_s)                  # (n, n_tendons)
+        ramping = not np.array_equal(profile[0], profile[-1])
+        d.ctrl[act] = r * profile[0]
+        ctrl = r * profile
         for j in range(1, n + 1):
             if ramping:
-                d.ctrl[act] = r * sp.advance_profile(self.dt_s)
+                d.ctrl[act] = ctrl[j - 1]
             mujoco.mj_step(m, d)
             rows[j] = d.sensordata
-            times[j] = self.t_phys_s + (j - 1) * self.dt_s
+        times[1:] = self.t_phys_s + np.arange(n) * self.dt_s
         self.t_phys_s += n * self.dt_s
         if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number or not np.all(np.isfinite(d.qpos)):
             raise FloatingPointError(f"simulation diverged at t = {self.t_phys_s:.3f} s (seed {self.seed}); "
@@ -290,6 +291,34 @@ class SimPlant:
             self.mags.fill(fresh, self._true_fields_S(fresh, rows[at], t_conv))
         return self.mags.values(boards)
 
+    def _mag_rounds(self, polls: list, rows: np.ndarray, times: np.ndarray) -> list[MagRound]:
+        """The rounds of one burst, their fresh conversions evaluated in one batch."""
+        coil = polls[0].coil
+        boards = self._receivers[coil]
+        mags = self.mags
+        tick_s = self.timing.tick_s
+        fresh_b, fresh_t, fresh_pos, fresh_round = [], [], [], []
+        for r, p in enumerate(polls):
+            fb, tc = mags.latch(boards, p.tick * tick_s)
+            fresh_b.append(fb)
+            fresh_t.append(tc)
+            fresh_pos.append(np.searchsorted(boards, fb))
+            fresh_round.append(np.full(len(fb), r))
+        fb, tc = np.concatenate(fresh_b), np.concatenate(fresh_t)
+        values = np.empty((0, 3))
+        if len(fb):
+            at = np.clip(np.searchsorted(times, tc, side="right") - 1, 0, len(times) - 1)
+            values = mags.measure(fb, self._true_fields_S(fb, rows[at], tc))
+        current = mags.values(boards)
+        out, start = [], 0
+        for r, p in enumerate(polls):
+            m = len(fresh_b[r])
+            current[fresh_pos[r]] = values[start:start + m]
+            start += m
+            out.append(MagRound(p.tick * tick_s, coil, boards.copy(), current.copy()))
+        mags.value_T[boards] = current
+        return out
+
     # --- records ------------------------------------------------------------
     def _finish_sweep(self, t_s: float, rows: np.ndarray, times: np.ndarray) -> AttitudeFrame:
         """The frame of a sweep whose blocks latched their sensor rows in ``_sweep_rows``."""
@@ -327,8 +356,11 @@ class SimPlant:
         tick_s = self.timing.tick_s
         rows, times = self._simulate(end_tick * tick_s)
 
+        t1, last, dt = times[1] if len(times) > 1 else np.inf, len(times) - 1, self.dt_s
+
         def row_at(t: float) -> int:
-            return int(np.clip(np.searchsorted(times, t + 1e-12, side="right") - 1, 0, len(times) - 1))
+            """The row of the step that t falls in (row 0: the previous chunk's last step)."""
+            return 0 if t < t1 else min(last, 1 + int((t - t1) / dt + 1e-9))
 
         timed: list[tuple[int, int, Record]] = []
         while self._truth_tick <= end_tick:
@@ -339,7 +371,8 @@ class SimPlant:
             t = self._spool_tick * tick_s
             timed.append((self._spool_tick, 1, self._spool_state(t, rows[row_at(t)])))
             self._spool_tick += self._spool_period
-        for ev in events:
+        polls: list[schedule.MagPoll] = []
+        for i, ev in enumerate(events):
             t = ev.tick * tick_s
             if isinstance(ev, schedule.BlockRead):
                 self._sweep_rows[ev.board] = rows[row_at(t)]
@@ -347,10 +380,10 @@ class SimPlant:
                 if ev.last_in_sweep:
                     timed.append((ev.tick, 2, self._finish_sweep(t, rows, times)))
             elif isinstance(ev, schedule.MagPoll):
-                boards = self._receivers[ev.coil]
-                t_read = np.full(len(boards), t)
-                timed.append((ev.tick, 2, MagRound(t, ev.coil, boards.copy(),
-                                                   self._read_magnetometers(boards, t_read, rows, times))))
+                polls.append(ev)
+                if i + 1 == len(events) or not isinstance(events[i + 1], schedule.MagPoll):
+                    timed.extend((p.tick, 2, r) for p, r in zip(polls, self._mag_rounds(polls, rows, times)))
+                    polls = []
             elif ev.on:
                 self.mags.coil_on(ev.coil, t)
             else:

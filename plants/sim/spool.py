@@ -58,6 +58,15 @@ class SpoolBank:
         p += np.clip(target - p, -dv, dv)
         return p
 
+    def profile_over_steps(self, n: int, dt_s: float) -> np.ndarray:
+        """The profile velocity during each of the next n steps (n, n_servos); advances the profile."""
+        dv = self.config.acceleration_limit_rad_s2 * dt_s * np.arange(1, n + 1)[:, None]
+        target = self.goal_velocity_rad_s * self.torque_enabled
+        p0 = self.profile_velocity_rad_s
+        steps = p0 + np.clip(target - p0, -dv, dv)
+        self.profile_velocity_rad_s = steps[-1].copy()
+        return steps
+
     # --- register views ---------------------------------------------------
     def present_position_ticks(self) -> np.ndarray:
         return np.round(self.position_rad / (2 * np.pi) * self.config.ticks_per_rev).astype(np.int64)
