@@ -13,26 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from plants.robot import SensorConfig
+from plants.sim import quat
 from plants.sim.spread import BoardSpread
-
-
-def rot_z(psi: np.ndarray) -> np.ndarray:
-    """Rotations about z by each angle (n,) -> (n, 3, 3)."""
-    c, s = np.cos(psi), np.sin(psi)
-    out = np.zeros((len(psi), 3, 3))
-    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1], out[:, 2, 2] = c, -s, s, c, 1.0
-    return out
-
-
-def small_rotations(rxy: np.ndarray) -> np.ndarray:
-    """Rotation matrices of the rotation vectors (rx, ry, 0), (n, 2) -> (n, 3, 3) (exact Rodrigues)."""
-    theta = np.hypot(rxy[:, 0], rxy[:, 1])
-    safe = np.where(theta > 1e-15, theta, 1.0)
-    kx, ky = rxy[:, 0] / safe, rxy[:, 1] / safe
-    K = np.zeros((len(theta), 3, 3))
-    K[:, 0, 2], K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = ky, -kx, -ky, kx
-    s, c = np.sin(theta)[:, None, None], (1 - np.cos(theta))[:, None, None]
-    return np.eye(3) + s * K + c * (K @ K)
 
 
 class GameRotationVector:
@@ -56,6 +38,8 @@ class GameRotationVector:
         a = np.exp(-dt / self.sensors.tilt_noise_tau_s)[:, None]
         self.tilt_rad = a * self.tilt_rad + np.sqrt(1 - a * a) * self.rng.normal(0.0, self.sensors.tilt_noise_rad, self.tilt_rad.shape)
 
-    def report_matrices(self, R_WS: np.ndarray) -> np.ndarray:
-        """R_GS of every board given their true attitudes R_WS (n_boards, 3, 3)."""
-        return rot_z(self.heading_rad) @ small_rotations(self.tilt_rad) @ R_WS
+    def report(self, q_WS: np.ndarray) -> np.ndarray:
+        """q_GS of every board, xyzw (n_boards, 4), given their true attitudes q_WS (n_boards, 4)."""
+        tilt = np.column_stack([self.tilt_rad, np.zeros(len(self.tilt_rad))])
+        q = quat.multiply(quat.about_z(self.heading_rad), quat.multiply(quat.from_rotvec(tilt), q_WS))
+        return quat.positive_w(q)

@@ -17,12 +17,11 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
 from plants.robot import RobotConfig
 from plants.sim import model as _model
-from plants.sim import schedule
+from plants.sim import quat, schedule
 from plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
 from plants.sim.imu import GameRotationVector
 from plants.sim.magnetometer import MagnetometerBank
@@ -54,7 +53,7 @@ class HandForce:
 
 def _quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
     """(n, 4) unit quaternions, scalar first (MuJoCo's order) -> (n, 3, 3)."""
-    return Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()
+    return quat.to_matrix(quat.from_wxyz(q))
 
 
 class SimPlant:
@@ -325,7 +324,7 @@ class SimPlant:
         n, cfg, sp, lay = self.config.n_boards, self.config.sensors, self.spread, self.index.sensors
         b = np.arange(n)
         mine = self._sweep_rows                                          # (boards, nsensor)
-        R_WS = _quat_wxyz_to_matrix(mine[b[:, None], lay.board_quat])
+        q_WS = quat.from_wxyz(mine[b[:, None], lay.board_quat])
         accel_true = mine[b[:, None], lay.accel]
         gyro_true = mine[b[:, None], lay.gyro]
         mag = self._read_magnetometers(b, self._sweep_t.copy(), rows, times)
@@ -333,8 +332,7 @@ class SimPlant:
         self._last_block_t = self._sweep_t.copy()
         accel = accel_true + sp.accel_bias_S + self.rng.normal(0.0, cfg.accel_noise_m_s2, (n, 3))
         gyro = gyro_true + sp.gyro_bias_S + self.rng.normal(0.0, cfg.gyro_noise_rad_s, (n, 3))
-        quat = Rotation.from_matrix(self.imu.report_matrices(R_WS)).as_quat()
-        return AttitudeFrame(t_s, self._sweep_t.copy(), quat, accel, gyro, mag)
+        return AttitudeFrame(t_s, self._sweep_t.copy(), self.imu.report(q_WS), accel, gyro, mag)
 
     def _truth(self, t_s: float, row: np.ndarray) -> GroundTruth:
         lay = self.index.sensors
