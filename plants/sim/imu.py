@@ -40,6 +40,4 @@ class GameRotationVector:
 
     def report(self, q_WS: np.ndarray) -> np.ndarray:
         """q_GS of every board, xyzw (n_boards, 4), given their true attitudes q_WS (n_boards, 4)."""
-        tilt = np.column_stack([self.tilt_rad, np.zeros(len(self.tilt_rad))])
-        q = quat.multiply(quat.about_z(self.heading_rad), quat.multiply(quat.from_rotvec(tilt), q_WS))
-        return quat.positive_w(q)
+        return quat.positive_w(quat.multiply(quat.heading_tilt(self.heading_rad, self.tilt_rad), q_WS))

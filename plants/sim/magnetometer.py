@@ -61,7 +61,11 @@ class MagnetometerBank:
     def coil_fractions(self, t_conv_s: np.ndarray) -> np.ndarray:
         """Coil-on fraction of each conversion window ending at ``t_conv_s`` (m,)."""
         _, t_on, t_off = self.pulse
-        return np.array([coil_fraction(t, self.sensors.mag_integration_s, t_on, t_off) for t in t_conv_s])
+        w = self.sensors.mag_integration_s
+        t = np.asarray(t_conv_s, dtype=float)
+        if w <= 0:
+            return ((t >= t_on) & (t < t_off)).astype(float)
+        return np.maximum(0.0, np.minimum(t, t_off) - np.maximum(t - w, t_on)) / w
 
     def measure(self, boards: np.ndarray, true_S: np.ndarray) -> np.ndarray:
         """The bits of conversions of ``boards`` (m,) of the true field at each (m, 3) T: iron, noise, LSB."""

@@ -64,6 +64,7 @@ class SensorLayout:
     gyro: np.ndarray        # (N + 1, 3)
     board_pos: np.ndarray   # (N + 1, 3) board site positions, world
     board_quat: np.ndarray  # (N + 1, 4) board site orientations, world, w x y z
+    board_R: np.ndarray     # (N + 1, 3, 3) the same as R_WS: [b, :, c] holds column c (the board's c axis in W)
     pivots: np.ndarray      # (N + 1, 3) p_0..p_N, world
     body_quat: np.ndarray   # (N + 1, 4) bodies 0..N, w x y z
     tendon_len: np.ndarray  # (n_tendons,)
@@ -80,6 +81,7 @@ class SensorLayout:
         return cls(
             np.array([cols(f"acc{i}") for i in range(nb)]), np.array([cols(f"gyr{i}") for i in range(nb)]),
             np.array([cols(f"bpos{i}") for i in range(nb)]), np.array([cols(f"bquat{i}") for i in range(nb)]),
+            np.array([np.column_stack([cols(f"b{a}{i}") for a in "xyz"]) for i in range(nb)]),
             np.array([cols(f"pivot{i}") for i in range(nb)]), np.array([cols(f"body{i}") for i in range(nb)]),
             np.concatenate([cols(f"tlen{k}") for k in range(nt)]), np.concatenate([cols(f"spos{k}") for k in range(nt)]),
             np.concatenate([cols(f"svel{k}") for k in range(nt)]),
@@ -237,6 +239,8 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
         out.append(f'  <gyro name="gyr{i}" site="board{i}"/>')
         out.append(f'  <framepos name="bpos{i}" objtype="site" objname="board{i}"/>')
         out.append(f'  <framequat name="bquat{i}" objtype="site" objname="board{i}"/>')
+        for axis in "xyz":
+            out.append(f'  <frame{axis}axis name="b{axis}{i}" objtype="site" objname="board{i}"/>')
     for i in range(1, config.n_modules + 1):
         out.append(f'  <framepos name="pivot{i - 1}" objtype="xbody" objname="m{i}"/>')
     out.append(f'  <framepos name="pivot{config.n_modules}" objtype="xbody" objname="payload"/>')

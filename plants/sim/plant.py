@@ -51,11 +51,6 @@ class HandForce:
     target_W: tuple[tuple[float, float, float], ...] | None = None
 
 
-def _quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(n, 4) unit quaternions, scalar first (MuJoCo's order) -> (n, 3, 3)."""
-    return quat.to_matrix(quat.from_wxyz(q))
-
-
 class SimPlant:
     """A simulated robot, deterministic for a seed.
 
@@ -128,6 +123,7 @@ class SimPlant:
         self.motor_pos_W = np.column_stack([cfg.motor_ring_radius_m * np.cos(a), cfg.motor_ring_radius_m * np.sin(a),
                                             np.full(len(a), cfg.motor_height_m)])
         self._motor_radial = np.column_stack([np.cos(a), np.sin(a), np.zeros(len(a))])
+        self._motor_z = np.array([0.0, 0.0, 1.0])
         self._R_SC = self.spread.R_SC.as_matrix()
         boards = np.arange(n)
         self._receivers = [boards[boards != c] for c in range(n)]
@@ -248,13 +244,13 @@ class SimPlant:
         if not self.config.realism.motor_stray_field:
             return np.zeros_like(p_W)
         angle = MOTOR_GEAR_RATIO * spool_rad                              # (k, motors)
-        m = self.config.realism.motor_dipole_A_m2 * (np.cos(angle)[..., None] * self._motor_radial[None]
-                                                     + np.sin(angle)[..., None] * np.array([0.0, 0.0, 1.0]))
-        r = p_W[:, None, :] - self.motor_pos_W[None, :, :]                # (k, motors, 3)
-        rn = np.linalg.norm(r, axis=2, keepdims=True)
-        rhat = r / rn
-        b = 1e-7 * (3.0 * rhat * np.sum(rhat * m, axis=2, keepdims=True) - m) / rn**3
-        return b.sum(axis=1)
+        # each rotor's moment turns in the plane of its radial direction and z
+        m = np.cos(angle)[..., None] * self._motor_radial + np.sin(angle)[..., None] * self._motor_z
+        r = p_W[:, None, :] - self.motor_pos_W                            # (k, motors, 3)
+        inv2 = 1.0 / np.einsum("kmi,kmi->km", r, r)
+        inv3 = np.sqrt(inv2) * inv2
+        b = (3.0 * np.einsum("kmi,kmi->km", r, m) * inv2)[..., None] * r - m
+        return (1e-7 * self.config.realism.motor_dipole_A_m2) * np.einsum("km,kmi->ki", inv3, b)
 
     def _true_fields_S(self, boards: np.ndarray, rows: np.ndarray, t_conv_s: np.ndarray) -> np.ndarray:
         """True field at the magnetometers of ``boards``, each in the state of its row (k, nsensor), (k, 3) T in S.
@@ -264,15 +260,16 @@ class SimPlant:
         ``t_conv_s`` it was on.
         """
         lay = self.index.sensors
-        p_WS = rows[np.arange(len(boards))[:, None], lay.board_pos[boards]]
-        R_WS = _quat_wxyz_to_matrix(rows[np.arange(len(boards))[:, None], lay.board_quat[boards]])
+        k = np.arange(len(boards))
+        p_WS = rows[k[:, None], lay.board_pos[boards]]
+        R_WS = rows[k[:, None, None], lay.board_R[boards]]
         p_WM = p_WS + np.einsum("kij,kj->ki", R_WS, self.spread.mag_offset_S[boards])
         spool = rows[:, lay.spool_pos] / self.config.spool.radius_m
         field_W = self.earth_W[None, :] + self._motor_field_W(p_WM, spool)
         frac = self.mags.coil_fractions(t_conv_s)
         coil = self.mags.pulse[0]
         if coil >= 0 and np.any(frac > 0):
-            R_WSc = _quat_wxyz_to_matrix(rows[:, lay.board_quat[coil]])
+            R_WSc = rows[:, lay.board_R[coil]]
             p_WSc = rows[:, lay.board_pos[coil]]
             R_WC = R_WSc @ self._R_SC[coil]
             p_WC = p_WSc + R_WSc @ self.spread.coil_offset_S[coil]

@@ -14,14 +14,14 @@ import numpy as np
 
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b of (n, 4) quaternions (apply b first, then a)."""
-    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=-1)
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = b.T
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[:, 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[:, 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[:, 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
@@ -60,6 +60,20 @@ def from_rotvec(rv: np.ndarray) -> np.ndarray:
     return np.concatenate([rv * s, np.cos(0.5 * theta)], axis=-1)
 
 
+def heading_tilt(psi: np.ndarray, tilt_xy: np.ndarray) -> np.ndarray:
+    """about_z(psi) * from_rotvec((tx, ty, 0)) in closed form, (n,) and (n, 2) -> (n, 4)."""
+    theta = np.hypot(tilt_xy[:, 0], tilt_xy[:, 1])
+    s = 0.5 * np.sinc(theta / (2 * np.pi))            # sin(theta/2) / theta, 1/2 at 0
+    tx, ty, tw = s * tilt_xy[:, 0], s * tilt_xy[:, 1], np.cos(0.5 * theta)
+    sz, cz = np.sin(0.5 * psi), np.cos(0.5 * psi)
+    out = np.empty((len(psi), 4))
+    out[:, 0] = cz * tx - sz * ty
+    out[:, 1] = cz * ty + sz * tx
+    out[:, 2] = sz * tw
+    out[:, 3] = cz * tw
+    return out
+
+
 def positive_w(q: np.ndarray) -> np.ndarray:
     """The same rotations with w >= 0 (one representative of +-q)."""
-    return np.where(q[..., 3:4] < 0, -q, q)
+    return q * np.where(q[:, 3:4] < 0, -1.0, 1.0)

@@ -18,6 +18,11 @@ def test_product_matrix_and_constructors_match_scipy():
     rv[0] = 0.0
     rv[1] = 1e-10
     np.testing.assert_allclose(quat.to_matrix(quat.from_rotvec(rv)), Rotation.from_rotvec(rv).as_matrix(), atol=1e-12)
+    tilt = rng.normal(0, 0.05, (50, 2))
+    tilt[0] = 0.0
+    combined = quat.heading_tilt(psi, tilt)
+    reference = Rotation.from_euler("z", psi[:, None]) * Rotation.from_rotvec(np.column_stack([tilt, np.zeros(50)]))
+    np.testing.assert_allclose(quat.to_matrix(combined), reference.as_matrix(), atol=1e-12)
     q = quat.positive_w(-a.as_quat())
     assert np.all(q[:, 3] >= 0)
     np.testing.assert_allclose(quat.to_matrix(q), a.as_matrix(), atol=1e-12)
