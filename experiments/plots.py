@@ -18,24 +18,30 @@ def _pyplot():
 
 def plot_run(path: str | Path, t_s: np.ndarray, tip_height_m: np.ndarray, tip_W: np.ndarray,
              tension_N: np.ndarray, backbones_W: list[np.ndarray], *, title: str = "") -> Path:
-    """Tip height and tendon tension over time, and backbone snapshots in x-z and y-z."""
+    """Tip height and tendon tension over time, backbone snapshots in 3D, and the tip's path seen from above."""
     plt = _pyplot()
-    fig, ax = plt.subplots(2, 2, figsize=(11, 7.5), constrained_layout=True)
-    ax[0, 0].plot(t_s, 1e3 * tip_height_m, color="tab:orange")
-    ax[0, 0].set(xlabel="time (s)", ylabel="tip height above straight (mm)", title="tip height (truth)")
+    fig = plt.figure(figsize=(12, 8), constrained_layout=True)
+    ax_h = fig.add_subplot(2, 2, 1)
+    ax_t = fig.add_subplot(2, 2, 3)
+    ax_3d = fig.add_subplot(2, 2, 2, projection="3d")
+    ax_top = fig.add_subplot(2, 2, 4)
+    ax_h.plot(t_s, 1e3 * tip_height_m, color="tab:orange")
+    ax_h.set(xlabel="time (s)", ylabel="tip height above straight (mm)", title="tip height (truth)")
     for k in range(tension_N.shape[1]):
-        ax[1, 0].plot(t_s, tension_N[:, k], label=f"tendon {k}")
-    ax[1, 0].set(xlabel="time (s)", ylabel="tension (N)", title="tendon tension (truth)")
-    ax[1, 0].legend(loc="upper right", fontsize=8)
+        ax_t.plot(t_s, tension_N[:, k], label=f"tendon {k}")
+    ax_t.set(xlabel="time (s)", ylabel="tension (N)", title="tendon tension (truth)")
+    ax_t.legend(loc="upper right", fontsize=8)
     cmap = plt.get_cmap("viridis")
     for i, p in enumerate(backbones_W):
         c = cmap(i / max(1, len(backbones_W) - 1))
-        ax[0, 1].plot(1e3 * p[:, 0], 1e3 * p[:, 2], "-o", ms=2.5, color=c)
-        ax[1, 1].plot(1e3 * p[:, 1], 1e3 * p[:, 2], "-o", ms=2.5, color=c)
-    ax[0, 1].plot(1e3 * tip_W[:, 0], 1e3 * tip_W[:, 2], ":", color="k", lw=0.8)
-    ax[1, 1].plot(1e3 * tip_W[:, 1], 1e3 * tip_W[:, 2], ":", color="k", lw=0.8)
-    ax[0, 1].set(xlabel="x (mm)", ylabel="z (mm)", title="backbone every 5 s (x-z), tip path dotted", aspect="equal")
-    ax[1, 1].set(xlabel="y (mm)", ylabel="z (mm)", title="backbone every 5 s (y-z)", aspect="equal")
+        ax_3d.plot(1e3 * p[:, 0], 1e3 * p[:, 1], 1e3 * p[:, 2], "-o", ms=2.5, color=c)
+    ax_3d.plot(1e3 * tip_W[:, 0], 1e3 * tip_W[:, 1], 1e3 * tip_W[:, 2], ":", color="k", lw=0.8)
+    reach = 1e3 * max(0.05, float(np.max(np.abs(np.concatenate(backbones_W + [tip_W])))))
+    ax_3d.set(xlim=(-reach, reach), ylim=(-reach, reach), zlim=(-reach, 0.2 * reach),
+              xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title="backbone every 5 s, tip path dotted")
+    ax_top.plot(1e3 * tip_W[:, 0], 1e3 * tip_W[:, 1], color="k", lw=0.8)
+    ax_top.set(xlim=(-reach, reach), ylim=(-reach, reach), aspect="equal", xlabel="x (mm)", ylabel="y (mm)",
+               title="tip path from above")
     fig.suptitle(title)
     path = Path(path)
     fig.savefig(path, dpi=110)

@@ -163,7 +163,8 @@ class RobotConfig:
       I = pi d^4/64) bending over an effective ~6.5 mm: EI/l ~ 0.12 N m/rad.
     * ``bend_limit_rad``: where the hourglass stop engages, per hinge axis (x
       and y), so a diagonal bend reaches sqrt(2) x 30 deg. The stop is a stiff
-      soft constraint: it yields ~1 deg at the 30 N servo stall.
+      soft constraint: it holds within ~1 deg in the scenarios and yields
+      ~4 deg with every joint on its stop and the servo stalled at 30 N.
     * ``joint_damping_Nms_per_rad``: TPU loss factor ~0.3 around the module's
       first mode (k = 0.12 N m/rad, I ~ 2e-5 kg m^2): c = 2 zeta sqrt(k I) ~ 1e-3.
     """

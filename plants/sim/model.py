@@ -24,8 +24,9 @@ from scipy.spatial.transform import Rotation
 from plants.robot import RobotConfig
 from plants.sim.spread import BoardSpread
 
-#: spool slider: height of the tendon's end above the base holes
-SPOOL_HEIGHT_M = 0.05
+#: spool slider: height of the tendon's end above the base holes at spool 0; it leaves
+#: half a metre of tendon to wind in or pay out
+SPOOL_HEIGHT_M = 0.5
 #: tension at which a torque-off servo is back-driven (estimate: 272:1 spur gearbox)
 BACKDRIVE_TENSION_N = 0.5
 #: the servo as a position loop on its integrated goal velocity: 0.5 mm of lag
@@ -148,7 +149,7 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
         '<default>',
         f'  <joint stiffness="{config.joint_stiffness_Nm_per_rad}" damping="{config.joint_damping_Nms_per_rad}" '
         f'frictionloss="{config.tendons.joint_friction_Nm}" solreflimit="0.008 1" '
-        'solimplimit="0.95 0.995 0.0005"/>',  # a stiff stop: yields ~1 deg at the 30 N stall
+        'solimplimit="0.95 0.995 0.0005"/>',  # a stiff stop: ~4 deg of yield at the 30 N stall
         '  <geom contype="2" conaffinity="0" friction="0.8 0.005 0.0001" solref="0.004 1"/>',
         '</default>',
         '<worldbody>',
