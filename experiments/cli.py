@@ -78,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError, FileNotFoundError) as err:
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
         return 2
+    except FloatingPointError as err:  # the physics diverged; what was recorded is kept and closed
+        print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

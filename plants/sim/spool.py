@@ -50,14 +50,6 @@ class SpoolBank:
         self.torque_enabled[:] = e
         self.profile_velocity_rad_s[~e] = 0.0
 
-    def advance_profile(self, dt_s: float) -> np.ndarray:
-        """Move the profile velocity toward the goal over dt (acceleration-limited); return it."""
-        dv = self.config.acceleration_limit_rad_s2 * dt_s
-        target = self.goal_velocity_rad_s * self.torque_enabled
-        p = self.profile_velocity_rad_s
-        p += np.clip(target - p, -dv, dv)
-        return p
-
     def profile_over_steps(self, n: int, dt_s: float) -> np.ndarray:
         """The profile velocity during each of the next n steps (n, n_servos); advances the profile."""
         dv = self.config.acceleration_limit_rad_s2 * dt_s * np.arange(1, n + 1)[:, None]

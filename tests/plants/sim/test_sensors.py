@@ -73,11 +73,18 @@ def test_magnetometer_noise_bits_and_conversions(config):
     np.testing.assert_allclose(readings / lsb, np.round(readings / lsb), atol=1e-6)
 
 
-def test_coil_fraction_blends_a_conversion_across_a_switch():
+def test_coil_fraction_blends_a_conversion_across_a_switch(config):
     assert coil_fraction(1.0, 0.004, 0.998, np.inf) == pytest.approx(0.5)
     assert coil_fraction(1.0, 0.004, 0.5, 0.999) == pytest.approx(0.75)
     assert coil_fraction(1.0, 0.004, 1.5, np.inf) == 0.0
     assert coil_fraction(1.0, 0.004, 0.0, 0.5) == 0.0
+    # the bank's vectorized fractions agree with the scalar definition
+    bank = MagnetometerBank(config.sensors, sample_spread(config, np.random.default_rng(0)), np.random.default_rng(1))
+    bank.coil_on(3, 1.0)
+    bank.coil_off(1.04)
+    t = np.linspace(0.99, 1.06, 71)
+    expected = [coil_fraction(x, config.sensors.mag_integration_s, 1.0, 1.04) for x in t]
+    np.testing.assert_allclose(bank.coil_fractions(t), expected, atol=1e-12)
 
 
 def test_accelerometer_reads_specific_force_at_rest(config):
