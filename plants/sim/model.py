@@ -27,6 +27,10 @@ from plants.sim.spread import BoardSpread
 #: spool slider: height of the tendon's end above the base holes at spool 0; it leaves
 #: half a metre of tendon to wind in or pay out
 SPOOL_HEIGHT_M = 0.5
+#: Coulomb friction is regularized as implicit damping F / max(|w|, w0), renewed
+#: every step (see plants.sim.plant): it breaks away at F and, held below F, a
+#: joint creeps at w0 (Delta/F) at most; cheaper than MuJoCo's frictionloss rows
+FRICTION_REG_SPEED = 2e-4  # rad/s for joints, m/s for spool sliders
 #: tension at which a torque-off servo is back-driven (estimate: 272:1 spur gearbox)
 BACKDRIVE_TENSION_N = 0.5
 #: the servo as a position loop on its integrated goal velocity: 0.5 mm of lag
@@ -148,7 +152,7 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
         '<compiler angle="degree" autolimits="true"/>',
         '<default>',
         f'  <joint stiffness="{config.joint_stiffness_Nm_per_rad}" damping="{config.joint_damping_Nms_per_rad}" '
-        f'frictionloss="{config.tendons.joint_friction_Nm}" solreflimit="0.008 1" '
+        'frictionloss="0" solreflimit="0.008 1" '
         'solimplimit="0.95 0.995 0.0005"/>',  # a stiff stop: ~4 deg of yield at the 30 N stall
         '  <geom contype="2" conaffinity="0" friction="0.8 0.005 0.0001" solref="0.004 1"/>',
         '</default>',
@@ -168,7 +172,7 @@ def build_mjcf(config: RobotConfig, spread: BoardSpread, *, planar: bool = False
     for k, (hx, hy) in enumerate(hole):
         out.append(f'  <body name="spool{k}" pos="{hx} {hy} {SPOOL_HEIGHT_M}" gravcomp="1">')
         out.append(f'    <joint name="spool{k}" type="slide" axis="0 0 1" stiffness="0" damping="0" '
-                   f'frictionloss="{BACKDRIVE_TENSION_N}" armature="{SPOOL_ARMATURE_KG}"/>')
+                   f'armature="{SPOOL_ARMATURE_KG}"/>')
         out.append('    <geom type="sphere" size="0.002" mass="0.001" contype="0" conaffinity="0"/>')
         out.append(f'    <site name="t{k}_spool" pos="0 0 0"/>')
         out.append('  </body>')

@@ -1,4 +1,6 @@
-"""Physics of the simulated chain: rest, tendon pulls, slack, limits, loads, statics, stability."""
+"""Physics of the simulated chain: rest, tendon pulls, slack, limits, loads, statics, friction, stability."""
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -69,26 +71,57 @@ def test_a_tip_load_lowers_the_tip_and_removing_it_restores_it(config):
 
 
 def test_single_joint_static_equilibrium(config):
-    """N = 1 with no twist or compression: k theta + m g (L/2) sin theta = T * moment arm."""
+    """N = 1, no twist or compression: k theta + m g (L/2) sin theta = sum_k T_k * moment arm_k."""
     cfg = quiet(config.with_modules(1), twist=False, axial_compression=False, manufacturing_spread=False)
     plant = SimPlant(cfg, seed=0, planar=True)
     wind(plant, 0, 0.5, 1.5, free_others=True)
     truth = last_truth(plant.run_until(plant.time_s + 4.0))
     theta = float(plant.data.qpos[plant.index.bend_qpos[0, 1]])
-    tension = truth.tendon_tension_N[0]
-    # tendon 0 runs from the base hole (r, 0, h) to the module hole R_y(theta) (r, 0, -h)
     r, h = cfg.tendons.routing_radius_m, cfg.joint_height_m / 2 + cfg.disk_thickness_m / 2
 
-    def length(th):
+    def length(th, angle):
+        """Tendon from the base hole to the module hole, the module turned by th about y."""
+        hole = np.array([r * np.cos(angle), r * np.sin(angle)])
         c, s = np.cos(th), np.sin(th)
-        p = np.array([c * r + s * (-h), 0.0, -s * r + c * (-h)])
-        return np.linalg.norm(np.array([r, 0.0, h]) - p)
+        p = np.array([c * hole[0] - s * h, hole[1], -s * hole[0] - c * h])
+        return np.linalg.norm(np.array([hole[0], hole[1], h]) - p)
 
-    arm = -(length(theta + 1e-6) - length(theta - 1e-6)) / 2e-6
+    torque = 0.0  # about y, from every taut tendon (the torque-off ones hold their backdrive friction)
+    for k, tension in enumerate(truth.tendon_tension_N):
+        angle = 2 * np.pi * k / cfg.tendons.count
+        torque += -tension * (length(theta + 1e-6, angle) - length(theta - 1e-6, angle)) / 2e-6
     m, L = cfg.module_mass_kg, cfg.pivot_spacing_m
-    restoring = cfg.joint_stiffness_Nm_per_rad * abs(theta) + m * 9.81 * (L / 2) * np.sin(abs(theta))
+    restoring = cfg.joint_stiffness_Nm_per_rad * theta + m * 9.81 * (L / 2) * np.sin(theta)
     assert abs(theta) > np.radians(5)
-    assert tension * abs(arm) == pytest.approx(restoring, rel=0.05)  # joint friction is the slack
+    # joint friction (0.4 mN m) is the slack
+    assert torque == pytest.approx(restoring, abs=1.5 * cfg.tendons.joint_friction_Nm)
+
+
+def test_joint_friction_holds_a_hysteresis_loop(config):
+    """A joint driven up and back down by a slow external torque ends on different sides of its
+    friction-free equilibrium: the loop's width is about 2 F / k (Coulomb friction F)."""
+    from plants.sim.plant import HandForce
+
+    def angle_at(cfg, down: bool) -> float:
+        plant = SimPlant(cfg, seed=0, planar=True)
+        plant.set_torque_enabled([False] * 4)
+        theta = plant.index.bend_qpos[0, 1]
+        peak, mid = 0.008, 0.004  # N m about y: small enough that the tendons stay slack
+        steps = 40
+        path = list(np.linspace(0, peak, steps)) + list(np.linspace(peak, mid, steps // 2)) if down else \
+            list(np.linspace(0, mid, steps // 2))
+        for tau in path:
+            plant.set_hand(HandForce(modules=(1,), torque_W=(0.0, float(tau), 0.0)))
+            plant.run_until(plant.time_s + 0.05)
+        plant.run_until(plant.time_s + 0.5)
+        return float(plant.data.qpos[theta])
+
+    cfg = quiet(config.with_modules(1), twist=False, axial_compression=False)
+    width = angle_at(cfg, down=True) - angle_at(cfg, down=False)
+    k = cfg.joint_stiffness_Nm_per_rad + cfg.module_mass_kg * 9.81 * cfg.pivot_spacing_m / 2
+    assert width == pytest.approx(2 * cfg.tendons.joint_friction_Nm / k, rel=0.3)
+    frictionless = dataclasses.replace(cfg, tendons=dataclasses.replace(cfg.tendons, joint_friction_Nm=0.0))
+    assert abs(angle_at(frictionless, down=True) - angle_at(frictionless, down=False)) < 0.1 * width
 
 
 def test_thirty_minutes_at_the_defaults_stay_finite_and_within_limits(config):
