@@ -97,11 +97,10 @@ class SimPlant:
         # each tendon's spring engages past its straight length plus the initial slack
         self.model.tendon_lengthspring[:, 1] = self.data.ten_length + cfg.tendons.initial_slack_m
         self.spools = SpoolBank(cfg.spool, cfg.tendons.count)
-        # Coulomb friction on the bending hinges and the torque-off spools, as regularized damping
-        bend = self.index.bend_dof[self.index.bend_dof >= 0]
-        self._friction_dofs = np.concatenate([bend, self.index.spool_dof])
-        self._joint_friction = np.full(len(bend), cfg.tendons.joint_friction_Nm)
-        self._base_damping = self.model.dof_damping[self._friction_dofs].copy()
+        # Coulomb friction (per dof: the bending hinges and the torque-off spools) as regularized damping
+        self._friction_N = np.zeros(self.model.nv)
+        self._friction_N[self.index.bend_dof[self.index.bend_dof >= 0]] = cfg.tendons.joint_friction_Nm
+        self._base_damping = self.model.dof_damping.copy()
         self._spool_servo(self.spools.torque_enabled)
         self.imu = GameRotationVector(cfg.sensors, self.spread, self.rng)
         self.mags = MagnetometerBank(cfg.sensors, self.spread, self.rng)
@@ -199,8 +198,9 @@ class SimPlant:
         self.model.actuator_gainprm[a, 0] = _model.SPOOL_KP_N_PER_M * on
         self.model.actuator_biasprm[a, 1] = -_model.SPOOL_KP_N_PER_M * on
         self.model.actuator_biasprm[a, 2] = -_model.SPOOL_KV_N_S_PER_M * on
-        self._spool_damping = _model.SPOOL_FREE_DAMPING_N_S_PER_M * (1.0 - on)
-        self._friction_N = np.concatenate([self._joint_friction, _model.BACKDRIVE_TENSION_N * (1.0 - on)])
+        self._base_damping[self.index.spool_dof] = _model.SPOOL_FREE_DAMPING_N_S_PER_M * (1.0 - on)
+        self._friction_N[self.index.spool_dof] = _model.BACKDRIVE_TENSION_N * (1.0 - on)
+        self.model.dof_damping[:] = self._base_damping
         # a servo switched on holds where its spool is
         self.data.act[self.model.actuator_actadr[a]] = self.data.qpos[self.index.spool_qpos]
 
@@ -224,18 +224,16 @@ class SimPlant:
         ramping = not np.array_equal(profile[0], profile[-1])
         d.ctrl[act] = r * profile[0]
         ctrl = r * profile
-        fd, base = self._friction_dofs, self._base_damping.copy()
-        base[len(self._joint_friction):] = self._spool_damping
-        friction, w0 = self._friction_N, _model.FRICTION_REG_SPEED
-        c = np.empty(len(fd))
+        base, friction, w0 = self._base_damping, self._friction_N, _model.FRICTION_REG_SPEED
+        damping, qvel = m.dof_damping, d.qvel
         for j in range(1, n + 1):
             if ramping:
                 d.ctrl[act] = ctrl[j - 1]
             # Coulomb friction F sign(w), regularized: implicit damping F / max(|w|, w0)
-            np.maximum(np.abs(d.qvel[fd]), w0, out=c)
-            np.divide(friction, c, out=c)
-            c += base
-            m.dof_damping[fd] = c
+            np.abs(qvel, out=damping)
+            np.maximum(damping, w0, out=damping)
+            np.divide(friction, damping, out=damping)
+            damping += base
             mujoco.mj_step(m, d)
             rows[j] = d.sensordata
         times[1:] = self.t_phys_s + np.arange(n) * self.dt_s

@@ -123,3 +123,34 @@ def test_quaternions_are_unit_and_tilt_follows_the_body(config):
     z_rep = R_rep.apply([0, 0, 1.0])[:, 2]
     z_true = R_true.apply([0, 0, 1.0])[:, 2]
     np.testing.assert_allclose(z_rep, z_true, atol=np.radians(2.0))
+
+
+def test_off_coil_readings_are_the_earth_field_through_the_iron(config):
+    """With the servos' stray field off, a resting board reads soft @ R_WS^T B_earth + hard (+ noise)."""
+    cfg = quiet(config, motor_stray_field=False)
+    plant = SimPlant(cfg, seed=12)
+    frames = [r for r in plant.run_until(4.0) if isinstance(r, AttitudeFrame)][10:]
+    # median: the few sweep reads whose conversion straddled a neighbour's pulse carry part of its field
+    mag = np.median(np.array([f.mag_S for f in frames]), axis=0)  # (boards, 3)
+    R_WS = plant.data.site_xmat[plant.index.board_site_ids].reshape(-1, 3, 3)
+    s = cfg.sensors
+    earth_W = s.earth_field_T * np.array([np.cos(s.earth_inclination_rad), 0.0, -np.sin(s.earth_inclination_rad)])
+    expected = np.einsum("bij,bj->bi", plant.spread.soft_iron, np.einsum("bji,j->bi", R_WS, earth_W)) + plant.spread.hard_iron_T
+    np.testing.assert_allclose(mag, expected, atol=0.4e-6)  # 0.6 uT noise, median of ~60 frames
+
+
+def test_conversions_straddling_a_coil_switch_are_blends(config):
+    plant = SimPlant(config, seed=13)
+    recs = plant.run_until(6.0)
+    frames = [r for r in recs if isinstance(r, AttitudeFrame)]
+    blends = 0
+    for coil in range(config.n_modules):
+        rounds = [r for r in recs if isinstance(r, MagRound) and r.coil == coil][-13:]
+        baseline = [f for f in frames if f.t_s < rounds[0].t_s][-1].mag_S[coil + 1]
+        seen = np.array([r.mag_S[list(r.boards).index(coil + 1)] for r in rounds])
+        full = np.linalg.norm(seen[-1] - baseline)
+        steps = np.linalg.norm(seen - baseline, axis=1) / full
+        # each value is the old field, a blend, or the settled field, in that order
+        assert np.all(np.diff(steps) > -0.05)
+        blends += int(np.any((steps > 0.05) & (steps < 0.95)))
+    assert blends >= 2  # a 4 ms window at 90 Hz straddles the switch about a third of the time
