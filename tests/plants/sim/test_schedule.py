@@ -85,11 +85,11 @@ def test_the_smallest_and_largest_robots_stream(config, n_modules):
     plant = SimPlant(cfg, seed=0)
     plant.set_torque_enabled([True, False, False, False])
     plant.command([1.0, 0.0, 0.0, 0.0])
-    recs = plant.run_until(1.0)
+    recs = plant.run_until(3.0)
     frames = [r for r in recs if isinstance(r, AttitudeFrame)]
     assert frames and all(f.n_boards == n_modules + 1 for f in frames)
     rate = schedule.nominal_frame_rate_hz(cfg.bus, cfg.n_boards)
-    assert len(frames) == pytest.approx(rate * 1.0, rel=0.06)  # 1 s holds a whole number of bursts
+    assert abs(len(frames) - rate * 3.0) <= max(1.0, 0.05 * rate * 3.0)  # up to a burst's worth at the edges
     rounds = [r for r in recs if isinstance(r, MagRound)]
     assert rounds and all(len(r.boards) == n_modules for r in rounds)
     assert np.all(np.isfinite(plant.data.qpos))
