@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from plants.robot import SensorConfig
-from plants.sim import quat
+from plants.sim import fast_sensors
 from plants.sim.spread import BoardSpread
 
 
@@ -40,4 +40,4 @@ class GameRotationVector:
 
     def report(self, q_WS: np.ndarray) -> np.ndarray:
         """q_GS of every board, xyzw (n_boards, 4), given their true attitudes q_WS (n_boards, 4)."""
-        return quat.positive_w(quat.multiply(quat.heading_tilt(self.heading_rad, self.tilt_rad), q_WS))
+        return fast_sensors.game_rotation_report(self.heading_rad, self.tilt_rad, np.ascontiguousarray(q_WS))

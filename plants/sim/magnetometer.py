@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from plants.robot import SensorConfig
+from plants.sim import fast_sensors
 from plants.sim.spread import BoardSpread
 
 def coil_fraction(t_end_s: float, window_s: float, on_s: float, off_s: float) -> float:
@@ -70,10 +71,9 @@ class MagnetometerBank:
     def measure(self, boards: np.ndarray, true_S: np.ndarray) -> np.ndarray:
         """The bits of conversions of ``boards`` (m,) of the true field at each (m, 3) T: iron, noise, LSB."""
         s = self.spread
-        measured = np.einsum("kij,kj->ki", s.soft_iron[boards], true_S) + s.hard_iron_T[boards]
-        measured = measured + self.rng.normal(0.0, self.sensors.mag_noise_T, measured.shape)
-        lsb = self.sensors.mag_lsb_T
-        return np.round(measured / lsb) * lsb if lsb > 0 else measured
+        noise = self.rng.normal(0.0, self.sensors.mag_noise_T, true_S.shape)
+        return fast_sensors.magnetometer_bits(s.soft_iron[boards], s.hard_iron_T[boards], np.ascontiguousarray(true_S),
+                                              noise, self.sensors.mag_lsb_T)
 
     def fill(self, boards: np.ndarray, true_S: np.ndarray) -> None:
         """Store the conversions of ``boards`` from the true field at each (m, 3) T."""

@@ -21,7 +21,7 @@ import numpy as np
 from plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
 from plants.robot import RobotConfig
 from plants.sim import model as _model
-from plants.sim import quat, schedule
+from plants.sim import fast_sensors, schedule
 from plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
 from plants.sim.imu import GameRotationVector
 from plants.sim.magnetometer import MagnetometerBank
@@ -127,7 +127,6 @@ class SimPlant:
         self.motor_pos_W = np.column_stack([cfg.motor_ring_radius_m * np.cos(a), cfg.motor_ring_radius_m * np.sin(a),
                                             np.full(len(a), cfg.motor_height_m)])
         self._motor_radial = np.column_stack([np.cos(a), np.sin(a), np.zeros(len(a))])
-        self._motor_z = np.array([0.0, 0.0, 1.0])
         self._R_SC = self.spread.R_SC.as_matrix()
         boards = np.arange(n)
         self._receivers = [boards[boards != c] for c in range(n)]
@@ -252,19 +251,6 @@ class SimPlant:
         return rows, times
 
     # --- fields -------------------------------------------------------------
-    def _motor_field_W(self, p_W: np.ndarray, spool_rad: np.ndarray) -> np.ndarray:
-        """Stray field of the servo rotor magnets at points (k, 3) for spool angles (k, n), (k, 3) T."""
-        if not self.config.realism.motor_stray_field:
-            return np.zeros_like(p_W)
-        angle = MOTOR_GEAR_RATIO * spool_rad                              # (k, motors)
-        # each rotor's moment turns in the plane of its radial direction and z
-        m = np.cos(angle)[..., None] * self._motor_radial + np.sin(angle)[..., None] * self._motor_z
-        r = p_W[:, None, :] - self.motor_pos_W                            # (k, motors, 3)
-        inv2 = 1.0 / np.einsum("kmi,kmi->km", r, r)
-        inv3 = np.sqrt(inv2) * inv2
-        b = (3.0 * np.einsum("kmi,kmi->km", r, m) * inv2)[..., None] * r - m
-        return (1e-7 * self.config.realism.motor_dipole_A_m2) * np.einsum("km,kmi->ki", inv3, b)
-
     def _true_fields_S(self, boards: np.ndarray, rows: np.ndarray, t_conv_s: np.ndarray) -> np.ndarray:
         """True field at the magnetometers of ``boards``, each in the state of its row (k, nsensor), (k, 3) T in S.
 
@@ -276,20 +262,24 @@ class SimPlant:
         k = np.arange(len(boards))
         p_WS = rows[k[:, None], lay.board_pos[boards]]
         R_WS = rows[k[:, None, None], lay.board_R[boards]]
-        p_WM = p_WS + np.einsum("kij,kj->ki", R_WS, self.spread.mag_offset_S[boards])
         spool = rows[:, lay.spool_pos] / self.config.spool.radius_m
-        field_W = self.earth_W[None, :] + self._motor_field_W(p_WM, spool)
+        real = self.config.realism
+        dipole = real.motor_dipole_A_m2 if real.motor_stray_field else 0.0
+        field_S = fast_sensors.ambient_field_S(p_WS, R_WS, self.spread.mag_offset_S[boards], spool, self.motor_pos_W,
+                                               self._motor_radial, MOTOR_GEAR_RATIO, dipole, self.earth_W)
         frac = self.mags.coil_fractions(t_conv_s)
         coil = self.mags.pulse[0]
         if coil >= 0 and np.any(frac > 0):
+            p_WM = p_WS + np.einsum("kij,kj->ki", R_WS, self.spread.mag_offset_S[boards])
             R_WSc = rows[:, lay.board_R[coil]]
             p_WSc = rows[:, lay.board_pos[coil]]
             R_WC = R_WSc @ self._R_SC[coil]
             p_WC = p_WSc + R_WSc @ self.spread.coil_offset_S[coil]
             p_C = np.einsum("kji,kj->ki", R_WC, p_WM - p_WC)            # R_WC^T (p - c)
             B_W = np.einsum("kij,kj->ki", R_WC, self.coil_current_A * self.coil_field.field_C(p_C))
-            field_W = field_W + np.where((boards != coil)[:, None], frac[:, None] * B_W, 0.0)
-        return np.einsum("kji,kj->ki", R_WS, field_W)
+            B_W = np.where((boards != coil)[:, None], frac[:, None] * B_W, 0.0)
+            field_S = field_S + np.einsum("kji,kj->ki", R_WS, B_W)
+        return field_S
 
     def _read_magnetometers(self, boards: np.ndarray, t_read_s: np.ndarray, rows: np.ndarray,
                             times: np.ndarray) -> np.ndarray:
@@ -334,7 +324,7 @@ class SimPlant:
         n, cfg, sp, lay = self.config.n_boards, self.config.sensors, self.spread, self.index.sensors
         b = np.arange(n)
         mine = self._sweep_rows                                          # (boards, nsensor)
-        q_WS = quat.from_wxyz(mine[b[:, None], lay.board_quat])
+        q_WS = mine[b[:, None], lay.board_quat][:, [1, 2, 3, 0]]     # MuJoCo's w x y z -> x y z w
         accel_true = mine[b[:, None], lay.accel]
         gyro_true = mine[b[:, None], lay.gyro]
         mag = self._read_magnetometers(b, self._sweep_t.copy(), rows, times)

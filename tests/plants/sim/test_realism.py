@@ -45,12 +45,21 @@ def test_manufacturing_spread_switch(config):
 
 
 def test_motor_stray_field_moves_with_the_spool_only_when_on(config):
+    from plants.sim.fast_sensors import ambient_field_S
+    from plants.sim.plant import MOTOR_GEAR_RATIO
+
     for on in (True, False):
         plant = SimPlant(quiet(config, motor_stray_field=on), seed=3)
-        p_W = plant.data.site_xpos[plant.index.board_site_ids[[1, 2]]]
-        fa = plant._motor_field_W(p_W, np.zeros((2, 4)))
-        fb = plant._motor_field_W(p_W, np.full((2, 4), 0.3))
-        change = np.linalg.norm(fa - fb, axis=1)
+        boards = [1, 2]
+        p_W = plant.data.site_xpos[plant.index.board_site_ids[boards]]
+        R = plant.data.site_xmat[plant.index.board_site_ids[boards]].reshape(-1, 3, 3)
+        dipole = config.realism.motor_dipole_A_m2 if on else 0.0
+
+        def field(spool):
+            return ambient_field_S(p_W, R, plant.spread.mag_offset_S[boards], spool, plant.motor_pos_W,
+                                   plant._motor_radial, MOTOR_GEAR_RATIO, dipole, plant.earth_W)
+
+        change = np.linalg.norm(field(np.zeros((2, 4))) - field(np.full((2, 4), 0.3)), axis=1)
         if on:
             assert 0.5e-6 < change[0] < 30e-6 and change[1] < change[0]  # a few uT near the base, falling off
         else:
