@@ -33,6 +33,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from experiments.replay import run
+
+    summary = run(recording=args.recording, observer=args.observer)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        width = max(len(k) for k in summary)
+        for k, v in summary.items():
+            print(f"{k:<{width}}  {v}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from benchmarks import run_benchmarks
 
@@ -45,6 +58,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from estimation.observers import VARIANTS
     from plants.sim.scenarios import NAMES
 
     p = argparse.ArgumentParser(prog="tdcr", description="Closed-loop control of a magnetic-inertial sensing TDCR.")
@@ -62,6 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     s.set_defaults(func=_cmd_simulate)
 
+    r = sub.add_parser("replay", help="replay a recording through an observer; score it when it has ground truth")
+    r.add_argument("recording")
+    r.add_argument("--observer", default="quaternion", choices=VARIANTS)
+    r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.set_defaults(func=_cmd_replay)
+
     b = sub.add_parser("bench", help="run benchmarks (all, or those named)")
     b.add_argument("names", nargs="*")
     b.add_argument("--json", action="store_true", help="end with one JSON list of {name, value, unit}")
@@ -76,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ConfigError, ValueError, FileNotFoundError) as err:
+        print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
+        return 2
+    except NotImplementedError as err:
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
         return 2
     except FloatingPointError as err:  # the physics diverged; what was recorded is kept and closed

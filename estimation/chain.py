@@ -1,0 +1,42 @@
+"""The kinematic chain from board attitudes: eq:directions (quaternion part), eq:backbone, eq:height.
+
+Indexing: boards 0..N (0 on the base), joints 1..N. Joint i's direction is
+board i's axis e = -z rotated by its attitude change since the straight
+reference: u_i^q = R_i e with R_i = R(q_i) R(q_i^0)^T. Arrays over joints
+have N rows; arrays over backbone points have N + 1 (p_0..p_N).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+#: the hanging axis of every module, e = -z
+E_AXIS = np.array([0.0, 0.0, -1.0])
+
+
+def relative_rotations(q_xyzw: np.ndarray, q0_xyzw: np.ndarray) -> Rotation:
+    """R_i = R(q_i) R(q_i^0)^T for every board (eq:directions), from (n, 4) scalar-last quaternions."""
+    return Rotation.from_quat(q_xyzw) * Rotation.from_quat(q0_xyzw).inv()
+
+
+def quaternion_directions(R_boards: Rotation) -> np.ndarray:
+    """u_i^q = R_i e for joints 1..N (eq:directions), (N, 3), given R over boards 0..N."""
+    return R_boards[1:].apply(E_AXIS)
+
+
+def backbone_points(directions: np.ndarray, pivot_spacing_m: float) -> np.ndarray:
+    """p_0 = 0, p_i = p_{i-1} + L u_i (eq:backbone): (N, 3) directions -> (N + 1, 3) points."""
+    u = np.asarray(directions, dtype=float)
+    return np.vstack([np.zeros((1, 3)), pivot_spacing_m * np.cumsum(u, axis=0)])
+
+
+def tip_height_m(directions: np.ndarray, pivot_spacing_m: float) -> float:
+    """h = L sum_i (1 + u_{i,z}) (eq:height): the tip's height above straight hanging."""
+    u = np.asarray(directions, dtype=float)
+    return float(pivot_spacing_m * np.sum(1.0 + u[:, 2]))
+
+
+def mean_rotation(quats_xyzw: np.ndarray) -> np.ndarray:
+    """Chordal mean of rotations sampled over time, (t, n, 4) -> (n, 4) (for q^0 capture)."""
+    return np.array([Rotation.from_quat(quats_xyzw[:, b]).mean().as_quat() for b in range(quats_xyzw.shape[1])])

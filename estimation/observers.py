@@ -1,0 +1,34 @@
+"""The observer protocol and the variants by name."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from estimation.estimate import Estimate
+from plants.measurements import Record
+from plants.robot import RobotConfig
+
+
+class Observer(Protocol):
+    """Turns measurement records into estimates."""
+
+    name: str
+
+    def reset(self) -> None: ...
+
+    def update(self, record: Record) -> Estimate | None: ...
+
+
+#: every variant the paper scores; those not built yet say so when asked for
+VARIANTS = ("fused", "quaternion", "magnetic", "accel-quat", "accel")
+
+
+def make_observer(name: str, config: RobotConfig) -> Observer:
+    """The observer variant ``name`` for this robot."""
+    if name not in VARIANTS:
+        raise ValueError(f"observer: expected one of {', '.join(VARIANTS)}, got {name!r}")
+    if name == "quaternion":
+        from estimation.quaternion import QuaternionObserver
+
+        return QuaternionObserver(config.n_boards, config.pivot_spacing_m)
+    raise NotImplementedError(f"observer {name!r}: not implemented yet (issue 3); available: quaternion")

@@ -1,0 +1,107 @@
+"""Accuracy metrics against ground truth, each defined once (the paper's Table I).
+
+Comparison frame, as the paper's: one shared time offset and one world
+heading, fitted from segment attitudes (joint directions) over the whole
+trial; no per-frame fitting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from estimation.estimate import Estimate
+from plants.measurements import GroundTruth
+
+
+@dataclass(frozen=True)
+class TruthTrack:
+    """Ground truth as arrays: times (T,), pivots (T, N + 1, 3), joint directions (T, N, 3)."""
+
+    t_s: np.ndarray
+    backbone_W: np.ndarray
+    directions_W: np.ndarray
+
+    @classmethod
+    def of(cls, truth: list[GroundTruth]) -> "TruthTrack":
+        if not truth:
+            raise ValueError("metrics: expected ground truth records, got none (a hardware recording has none)")
+        return cls(np.array([g.t_s for g in truth]), np.array([g.backbone_W for g in truth]),
+                   np.array([g.joint_dir_W for g in truth]))
+
+    def at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pivots and directions at times t_s, linearly interpolated (directions renormalized)."""
+        t = np.clip(t_s, self.t_s[0], self.t_s[-1])
+        i = np.clip(np.searchsorted(self.t_s, t) - 1, 0, len(self.t_s) - 2)
+        w = ((t - self.t_s[i]) / (self.t_s[i + 1] - self.t_s[i]))[:, None, None]
+        p = (1 - w) * self.backbone_W[i] + w * self.backbone_W[i + 1]
+        u = (1 - w) * self.directions_W[i] + w * self.directions_W[i + 1]
+        return p, u / np.linalg.norm(u, axis=2, keepdims=True)
+
+
+def fit_heading_rad(est_dirs: np.ndarray, true_dirs: np.ndarray) -> float:
+    """The rotation about z that best maps estimated onto true directions (least squares, closed form)."""
+    e, g = est_dirs.reshape(-1, 3), true_dirs.reshape(-1, 3)
+    s = np.sum(e[:, 0] * g[:, 1] - e[:, 1] * g[:, 0])
+    c = np.sum(e[:, 0] * g[:, 0] + e[:, 1] * g[:, 1])
+    return float(np.arctan2(s, c))
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between unit vectors along the last axis, rad."""
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.arctan2(cross, np.sum(a * b, axis=-1))
+
+
+@dataclass(frozen=True)
+class Scores:
+    backbone_rmse_mm: float
+    tip_rmse_mm: float
+    link_angle_rmse_deg: float
+    heading_deg: float
+    time_offset_ms: float
+    frames: int
+
+    def as_dict(self) -> dict:
+        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+def score(estimates: list[Estimate], truth: list[GroundTruth], *,
+          offsets_s: np.ndarray = np.arange(-0.1, 0.1001, 0.005)) -> Scores:
+    """Backbone RMSE over all segment endpoints p_1..p_N and frames, tip RMSE (Euclidean), link angular RMSE.
+
+    One time offset (grid) and one world heading (closed form) are fitted to
+    the joint directions first.
+    """
+    if not estimates:
+        raise ValueError("metrics: expected estimates, got none")
+    track = TruthTrack.of(truth)
+    t = np.array([e.t_s for e in estimates])
+    u_est = np.array([e.directions_W for e in estimates])
+    p_est = np.array([e.backbone_W for e in estimates])
+    if u_est.shape[1] != track.directions_W.shape[1]:
+        raise ValueError(f"metrics: expected {track.directions_W.shape[1]} joints as in the truth, got {u_est.shape[1]}")
+    best = None
+    for dt in offsets_s:
+        _, u_true = track.at(t + dt)
+        psi = fit_heading_rad(u_est, u_true)
+        R = Rotation.from_euler("z", psi)
+        err = float(np.mean(angle_between(R.apply(u_est.reshape(-1, 3)).reshape(u_est.shape), u_true) ** 2))
+        if best is None or err < best[0]:
+            best = (err, float(dt), psi)
+    _, dt, psi = best
+    p_true, u_true = track.at(t + dt)
+    R = Rotation.from_euler("z", psi)
+    p = R.apply(p_est.reshape(-1, 3)).reshape(p_est.shape)
+    u = R.apply(u_est.reshape(-1, 3)).reshape(u_est.shape)
+    d = np.linalg.norm(p[:, 1:] - p_true[:, 1:], axis=2)
+    return Scores(
+        backbone_rmse_mm=float(1e3 * np.sqrt(np.mean(d**2))),
+        tip_rmse_mm=float(1e3 * np.sqrt(np.mean(d[:, -1] ** 2))),
+        link_angle_rmse_deg=float(np.degrees(np.sqrt(np.mean(angle_between(u, u_true) ** 2)))),
+        heading_deg=float(np.degrees(psi)),
+        time_offset_ms=1e3 * dt,
+        frames=len(estimates),
+    )

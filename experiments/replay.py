@@ -1,0 +1,28 @@
+"""Replay a recording through an observer variant, with metrics when it has ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import tomllib
+
+from estimation.observers import make_observer
+from experiments.metrics import score
+from experiments.recording import read_recording
+from plants.measurements import GroundTruth
+from plants.robot import RobotConfig
+
+
+def run(*, recording: str | Path, observer: str = "quaternion") -> dict:
+    """Feed every record of ``recording`` to ``observer``; return a summary and, with truth, the scores."""
+    rec = read_recording(recording)
+    toml = rec.metadata.get("robot_toml")
+    config = RobotConfig.from_dict(tomllib.loads(toml)) if toml else RobotConfig()
+    obs = make_observer(observer, config)
+    estimates = [e for r in rec.records if (e := obs.update(r)) is not None]
+    truth = rec.of_type(GroundTruth)
+    out = {"recording": str(recording), "observer": observer, "complete": rec.complete,
+           "estimates": len(estimates), "n_modules": config.n_modules}
+    if truth and estimates:
+        out.update(score(estimates, truth).as_dict())
+    return out

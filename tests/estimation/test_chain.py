@@ -1,0 +1,61 @@
+"""eq:directions (quaternion part), eq:backbone and eq:height against closed forms."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from estimation.chain import E_AXIS, backbone_points, mean_rotation, quaternion_directions, relative_rotations, tip_height_m
+
+L = 0.029
+
+
+def constant_curvature_directions(n: int, delta_rad: float, azimuth_rad: float = 0.0) -> np.ndarray:
+    """Joint i bent by i * delta in the plane at azimuth: a circular-arc backbone."""
+    i = np.arange(1, n + 1)
+    return np.column_stack([np.sin(i * delta_rad) * np.cos(azimuth_rad), np.sin(i * delta_rad) * np.sin(azimuth_rad),
+                            -np.cos(i * delta_rad)])
+
+
+@pytest.mark.parametrize("delta_deg", [0.0, 3.0, 10.0, 25.0])
+def test_constant_curvature_backbone_lies_on_its_circle(delta_deg):
+    n, d = 9, np.radians(delta_deg)
+    p = backbone_points(constant_curvature_directions(n, d, 0.7), L)
+    assert p.shape == (n + 1, 3) and np.all(p[0] == 0)
+    np.testing.assert_allclose(np.linalg.norm(np.diff(p, axis=0), axis=1), L)
+    if d > 0:
+        # consecutive chords of equal length turning by delta: all points on one circle
+        radius = L / (2 * np.sin(d / 2))
+        planar = np.column_stack([p[:, 0] / np.cos(0.7), p[:, 2]])  # the bending plane's coordinates
+        centre = np.array([radius * np.cos(d / 2), radius * np.sin(d / 2)]) * np.array([1.0, -1.0])
+        # the first chord points straight down-ish; fit the centre instead of deriving it
+        A = np.column_stack([2 * planar, np.ones(len(planar))])
+        sol, *_ = np.linalg.lstsq(A, np.sum(planar**2, axis=1), rcond=None)
+        r_fit = np.sqrt(sol[2] + sol[0] ** 2 + sol[1] ** 2)
+        assert r_fit == pytest.approx(radius, rel=1e-9)
+        del centre
+    h = tip_height_m(constant_curvature_directions(n, d), L)
+    assert h == pytest.approx(L * np.sum(1 - np.cos(np.arange(1, n + 1) * d)), abs=1e-15)
+    assert h == pytest.approx(p[-1, 2] + n * L, abs=1e-12)  # the height is the tip's z above -N L
+
+
+def test_relative_rotations_round_trip_and_heading_invariance():
+    rng = np.random.default_rng(0)
+    q0 = Rotation.random(10, random_state=1)
+    R_true = Rotation.from_rotvec(rng.normal(0, 0.3, (10, 3)))
+    q = (R_true * q0).as_quat()
+    R = relative_rotations(q, q0.as_quat())
+    np.testing.assert_allclose(R.as_matrix(), R_true.as_matrix(), atol=1e-12)
+    # a board whose heading origin differs by psi reports Rz(psi) * (its attitude): u comes out turned by psi
+    psi = 0.8
+    Rz = Rotation.from_euler("z", psi)
+    R_h = relative_rotations((Rz * R_true * q0).as_quat(), (Rz * q0).as_quat())
+    u = quaternion_directions(R_h)
+    np.testing.assert_allclose(u, Rz.apply(R_true[1:].apply(E_AXIS)), atol=1e-12)
+
+
+def test_mean_rotation_of_a_still_window():
+    rng = np.random.default_rng(2)
+    base = Rotation.random(3, random_state=3)
+    noisy = np.stack([(Rotation.from_rotvec(rng.normal(0, 1e-3, (3, 3))) * base).as_quat() for _ in range(200)])
+    m = Rotation.from_quat(mean_rotation(noisy))
+    assert np.degrees((m * base.inv()).magnitude()).max() < 0.02
