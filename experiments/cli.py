@@ -24,26 +24,33 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     summary = run(scenario=args.scenario, seconds=args.seconds, seed=args.seed, out=args.out,
                   config=_robot(args), progress=not args.json and sys.stderr.isatty() or args.progress,
                   plot=not args.no_plot)
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        width = max(len(k) for k in summary)
-        for k, v in summary.items():
-            print(f"{k:<{width}}  {v}")
+    _print_summary(summary, args.json)
     return 0
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from experiments.replay import run
 
-    summary = run(recording=args.recording, observer=args.observer)
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        width = max(len(k) for k in summary)
-        for k, v in summary.items():
-            print(f"{k:<{width}}  {v}")
+    _print_summary(run(recording=args.recording, observer=args.observer), args.json)
     return 0
+
+
+def _cmd_train_joint_model(args: argparse.Namespace) -> int:
+    from experiments.train_joint_model import run
+
+    summary = run(out=args.out, poses=args.poses, sessions=args.sessions, holdout=args.holdout, epochs=args.epochs,
+                  seed=args.seed, csv=args.csv, config=_robot(args), progress=not args.json and sys.stderr.isatty())
+    _print_summary(summary, args.json)
+    return 0
+
+
+def _print_summary(summary: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(summary))
+        return
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        print(f"{k:<{width}}  {v}")
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -81,6 +88,18 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--observer", default="quaternion", choices=VARIANTS)
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.set_defaults(func=_cmd_replay)
+
+    t = sub.add_parser("train-joint-model", help="train the magnetic joint model on the simulated rig or a CSV")
+    t.add_argument("--out", default="models/joint_model.npz")
+    t.add_argument("--poses", type=int, default=15000)
+    t.add_argument("--sessions", type=int, default=5)
+    t.add_argument("--holdout", type=int, default=1, help="whole sessions held out for evaluation (the last ones)")
+    t.add_argument("--epochs", type=int, default=200)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--csv", help="train on real rig data instead (docs/joint-model.md)")
+    t.add_argument("--robot", help="RobotConfig TOML file (geometry and sensors of the simulated rig)")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=_cmd_train_joint_model)
 
     b = sub.add_parser("bench", help="run benchmarks (all, or those named)")
     b.add_argument("names", nargs="*")

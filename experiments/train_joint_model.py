@@ -1,0 +1,40 @@
+"""Train the joint direction model f on the simulated rig (or a CSV from the real rig) and save the artifact."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from estimation.joint_data import JointDataset
+from estimation.training import train_joint_model
+from plants.robot import RobotConfig
+
+
+def run(*, out: str | Path, poses: int = 15000, sessions: int = 5, holdout: int = 1, epochs: int = 200,
+        seed: int = 0, csv: str | Path | None = None, config: RobotConfig | None = None, progress: bool = True) -> dict:
+    """Collect (or load) rig data, train with the cosine loss, evaluate on the last ``holdout`` whole sessions."""
+    if csv is not None:
+        data = JointDataset.from_csv(csv)
+        source = str(csv)
+    else:
+        from plants.sim.training_rig import collect
+
+        data = JointDataset.from_rig(collect(config or RobotConfig(), poses, sessions, seed))
+        source = f"simulated rig, {poses} poses, {sessions} sessions, seed {seed}"
+    all_sessions = sorted(set(int(s) for s in data.session))
+    if not 1 <= holdout < len(all_sessions):
+        raise ValueError(f"holdout: expected 1 to {len(all_sessions) - 1} whole sessions held out, got {holdout}")
+    held = all_sessions[-holdout:]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=epochs, unit="epoch", desc="train joint model", leave=False)
+    try:
+        model, report = train_joint_model(data, holdout_sessions=held, epochs=epochs, seed=seed,
+                                          progress=(lambda e, loss: bar.update(1)) if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    model.metadata["source"] = source
+    path = model.save(out)
+    return {"artifact": str(path), "source": source, **report.as_dict()}

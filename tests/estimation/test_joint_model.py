@@ -1,0 +1,98 @@
+"""The joint model: rig sampling, labels, training on held-out sessions, numpy == torch, artifacts, CSV."""
+
+import numpy as np
+import pytest
+
+from estimation.joint_data import CSV_COLUMNS, JointDataset
+from estimation.joint_model import M_E, JointModel
+from estimation.training import angular_errors_deg, torch_forward, train_joint_model
+from plants.sim.training_rig import collect, fibonacci_cap_cells, hinge_angles, sample_cap
+from scipy.spatial.transform import Rotation
+
+
+@pytest.fixture(scope="module")
+def rig_data(config):
+    return JointDataset.from_rig(collect(config, 3000, 4, seed=1))
+
+
+@pytest.fixture(scope="module")
+def trained(rig_data):
+    return train_joint_model(rig_data, holdout_sessions=[3], epochs=40, seed=0)
+
+
+def test_cap_sampling_is_uniform_in_cos_colatitude_and_fills_its_cells():
+    rng = np.random.default_rng(0)
+    lam = np.radians(28.0)
+    u = sample_cap(4000, lam, rng)
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0)
+    cos_lam = -u[:, 2]
+    assert cos_lam.min() >= np.cos(lam) - 1e-12
+    hist, _ = np.histogram(cos_lam, bins=8, range=(np.cos(lam), 1.0))
+    assert hist.min() > 0.85 * hist.mean() and hist.max() < 1.15 * hist.mean()
+    theta = np.arctan2(u[:, 1], u[:, 0])
+    hist, _ = np.histogram(theta, bins=8, range=(-np.pi, np.pi))
+    assert hist.min() > 0.85 * hist.mean()
+    cells = fibonacci_cap_cells(len(u) // 8, lam)
+    counts = np.bincount(np.argmax(u @ cells.T, axis=1), minlength=len(cells))
+    assert counts.max() - counts.min() <= 1  # the quotas
+
+
+def test_hinge_angles_point_the_child_and_the_label_is_the_parent_axis(config):
+    rng = np.random.default_rng(1)
+    u = sample_cap(200, np.radians(28), rng)
+    R = Rotation.from_euler("XY", hinge_angles(u))
+    np.testing.assert_allclose(R.apply([0, 0, -1.0]), u, atol=1e-12)
+    # a noise-free label (minus the normalized specific force) is R^T e, and M_e R^T e is u up to the
+    # universal joint's own twist (zero on the axes, ~ab/2 between them)
+    label = -R.inv().apply([0, 0, 9.81]) / 9.81
+    np.testing.assert_allclose(label, R.inv().apply([0, 0, -1.0]), atol=1e-12)
+    err = angular_errors_deg(label @ M_E.T, u)
+    assert err.max() < 2.5
+
+
+def test_held_out_sessions_are_predicted_within_the_papers_error(trained):
+    model, report = trained
+    assert report.holdout_samples > 500 and report.holdout_sessions == (3,)
+    assert report.holdout_median_deg < 5.4     # the paper's median magnetic error
+    assert report.holdout_median_deg < 2.5     # and near our goal of 2 deg with this small set
+    assert report.holdout_p95_deg < 8.0
+
+
+def test_numpy_forward_pass_equals_torch(trained, rig_data):
+    model, _ = trained
+    np.testing.assert_allclose(model.predict(rig_data.dB_S[:200]), torch_forward(model, rig_data.dB_S[:200]), atol=1e-12)
+    one = model.predict(rig_data.dB_S[0])
+    assert one.shape == (3,) and np.linalg.norm(one) == pytest.approx(1.0)
+    # f removes the amplitude: a weaker pulse predicts the same axis
+    np.testing.assert_allclose(model.predict(0.3 * rig_data.dB_S[:20]), model.predict(rig_data.dB_S[:20]), atol=1e-12)
+
+
+def test_artifact_round_trip_and_bad_files(trained, tmp_path, rig_data):
+    model, report = trained
+    path = model.save(tmp_path / "jm.npz")
+    back = JointModel.load(path)
+    np.testing.assert_array_equal(back.predict(rig_data.dB_S[:50]), model.predict(rig_data.dB_S[:50]))
+    assert back.metadata["format_version"] == 1 and back.metadata["report"]["holdout_median_deg"] == round(report.holdout_median_deg, 4)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        JointModel.load(tmp_path / "missing.npz")
+
+
+def test_csv_round_trip_and_bad_csv(rig_data, tmp_path):
+    path = rig_data.to_csv(tmp_path / "rig.csv")
+    back = JointDataset.from_csv(path)
+    np.testing.assert_array_equal(back.session, rig_data.session)
+    np.testing.assert_allclose(back.dB_S, rig_data.dB_S, rtol=1e-8)
+    np.testing.assert_allclose(back.label, rig_data.label, atol=1e-6)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("session,dBx\n0,1\n")
+    with pytest.raises(ValueError, match="expected the columns session, dB_x_T"):
+        JointDataset.from_csv(bad)
+    worse = tmp_path / "worse.csv"
+    worse.write_text(",".join(CSV_COLUMNS) + "\n0,1e-5,0,x,0,0,9.8\n")
+    with pytest.raises(ValueError, match="expected numbers on line 2"):
+        JointDataset.from_csv(worse)
+
+
+def test_training_needs_both_sides_of_the_split(rig_data):
+    with pytest.raises(ValueError, match="expected samples both in and out"):
+        train_joint_model(rig_data, holdout_sessions=[99], epochs=1)
