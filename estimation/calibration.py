@@ -56,3 +56,40 @@ def fit_ellipsoid(m_T: np.ndarray, field_T: float) -> IronCalibration:
     cal = IronCalibration(W, h * scale, 0.0)
     r = np.linalg.norm(cal.apply(m), axis=1) - field_T
     return IronCalibration(W, h * scale, float(np.sqrt(np.mean(r**2))))
+
+
+def fit_alignment(model, dB_S: np.ndarray, target: np.ndarray, *, W: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """A_i: the rotation applied to W dB before f that best matches M_e f(A W dB) to the targets.
+
+    The targets are R_{i-1}^T u_i^q over the initialization window (the child's
+    quaternion direction seen in the parent's frame). Stationary data fix the
+    tilt part; bending about different axes fixes the part about the axis.
+
+    Parameters
+    ----------
+    model : a JointModel
+    dB_S : (k, 3) coil fields of the window's pulses (raw receiver frame)
+    target : (k, 3) unit target directions
+    W : the receiver's iron correction (identity if None)
+
+    Returns
+    -------
+    A (3, 3) and the RMS angle after the fit, rad.
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    x = np.asarray(dB_S, dtype=float) @ (np.eye(3) if W is None else W).T
+    t = np.asarray(target, dtype=float)
+    if len(x) < 3 or x.shape != t.shape:
+        raise ValueError(f"alignment: expected at least 3 matching (field, target) pairs, got {x.shape} and {t.shape}")
+
+    def residual(rv: np.ndarray) -> np.ndarray:
+        v = model.child_direction(Rotation.from_rotvec(rv).apply(x))
+        return np.linalg.norm(np.cross(v, t), axis=1)  # sin of the angle: smooth near zero
+
+    sol = least_squares(residual, np.zeros(3), method="lm")
+    A = Rotation.from_rotvec(sol.x).as_matrix()
+    v = model.child_direction(x @ A.T)
+    ang = np.arctan2(np.linalg.norm(np.cross(v, t), axis=1), np.sum(v * t, axis=1))
+    return A, float(np.sqrt(np.mean(ang**2)))
