@@ -5,7 +5,6 @@ from __future__ import annotations
 import statistics
 import time
 
-import numpy as np
 
 from plants.robot import RobotConfig
 from plants.sim import scenarios
@@ -22,13 +21,9 @@ def _rtf(n_modules: int, sim_seconds: float, repeats: int) -> tuple[float, float
     for rep in range(repeats):
         sc = scenarios.build("3d-curl", config, seed=rep)
         plant = sc.make_plant(config, seed=rep)
-        spool = np.zeros(config.tendons.count)
         t0 = time.perf_counter()
-        while plant.time_s < sim_seconds:
-            sc.drive(plant, plant.time_s, spool)
-            for r in plant.next_frame():
-                if hasattr(r, "goal_velocity_rad_s"):
-                    spool = r.position_rad
+        for _ in sc.frames(plant, sim_seconds):
+            pass
         full.append(plant.time_s / (time.perf_counter() - t0))
         data = copy.copy(plant.data)
         steps = int(round(min(5.0, sim_seconds) / plant.dt_s))

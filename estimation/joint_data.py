@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from estimation.coil_field import training_field
+from plants.files import require_file
 
 CSV_COLUMNS = ("session", "dB_x_T", "dB_y_T", "dB_z_T", "accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
 
@@ -64,9 +65,7 @@ class JointDataset:
 
     @classmethod
     def from_csv(cls, path: str | Path) -> "JointDataset":
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"joint data: expected a CSV file, but {path} does not exist")
+        path = require_file(path, "joint data", "a CSV file")
         with open(path, newline="") as f:
             reader = csv.reader(f)
             header = tuple(next(reader, ()))

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from plants.files import require_file
+
 FORMAT_VERSION = 1
 E_AXIS = np.array([0.0, 0.0, -1.0])
 #: M_e = 2 e e^T - I: the parent axis in the child frame -> the child's direction in the parent frame
@@ -72,9 +74,7 @@ class JointModel:
 
     @classmethod
     def load(cls, path: str | Path) -> "JointModel":
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"joint model: expected an .npz artifact, but {path} does not exist")
+        path = require_file(path, "joint model", "an .npz artifact")
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["metadata"]))
             if meta.get("format_version") != FORMAT_VERSION:

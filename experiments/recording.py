@@ -21,6 +21,7 @@ from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer
 
 from experiments.ros2_schemas import msgdef
+from plants.files import require_file
 from plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
 
 FORMAT_VERSION = "1"
@@ -203,9 +204,10 @@ def iter_records(path: str | Path, meta_out: dict | None = None, status: dict | 
     A file cut mid-chunk (a killed run) yields every record of its complete
     chunks and sets ``status["complete"] = False``.
     """
-    path = Path(path)
-    if not path.exists():
-        raise RecordingError(f"recording: expected an MCAP file, but {path} does not exist")
+    try:
+        path = require_file(path, "recording", "an MCAP file")
+    except FileNotFoundError as err:
+        raise RecordingError(str(err)) from None
     factory = DecoderFactory()
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}

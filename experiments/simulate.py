@@ -42,7 +42,6 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
     counts = {"frames": 0, "mag_rounds": 0, "spool_states": 0, "truth": 0}
     tip_h, tip_xyz, times, bends, tension = [], [], [], [], []
     snapshots: list[np.ndarray] = []
-    spool_pos = np.zeros(config.tendons.count)
     bar = None
     if progress:
         from tqdm import tqdm
@@ -50,9 +49,8 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
     wall0 = time.perf_counter()
     last_bar = 0.0
     try:
-        while plant.time_s < seconds:
-            sc.drive(plant, plant.time_s, spool_pos)
-            for r in plant.next_frame():
+        for frame in sc.frames(plant, seconds):
+            for r in frame:
                 if writer:
                     writer.write(r)
                 if isinstance(r, AttitudeFrame):
@@ -61,7 +59,6 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
                     counts["mag_rounds"] += 1
                 elif isinstance(r, SpoolState):
                     counts["spool_states"] += 1
-                    spool_pos = r.position_rad
                 elif isinstance(r, GroundTruth):
                     counts["truth"] += 1
                     if counts["truth"] % 10 == 1:

@@ -17,6 +17,8 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
+from plants.files import require_file
+
 T = TypeVar("T")
 
 
@@ -120,11 +122,12 @@ def to_mapping(obj: Any) -> dict:
 
 def load_toml(cls: type[T], path: str | Path) -> T:
     """Load a configuration dataclass from a TOML file."""
-    path = Path(path)
+    try:
+        path = require_file(path, "config", "a TOML file")
+    except FileNotFoundError as err:
+        raise ConfigError(str(err)) from None
     try:
         data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: expected a TOML file, but it does not exist") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: expected valid TOML, got a syntax error: {err}") from None
     return from_mapping(cls, data)

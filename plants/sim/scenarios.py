@@ -15,9 +15,11 @@ profile), the other servos are torque-off so their tendons pay out.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Iterator
 
 import numpy as np
 
+from plants.measurements import Record, SpoolState
 from plants.robot import RobotConfig
 from plants.sim.model import Box
 from plants.sim.plant import HandForce, SimPlant
@@ -94,6 +96,17 @@ class Scenario:
         else:
             enabled = np.zeros(n, dtype=bool)
         plant.set_torque_enabled(enabled)
+
+    def frames(self, plant: SimPlant, until_s: float) -> Iterator[list[Record]]:
+        """Drive ``plant`` frame by frame until ``until_s``; yield each frame's records."""
+        spool = np.zeros(plant.config.tendons.count)
+        while plant.time_s < until_s:
+            self.drive(plant, plant.time_s, spool)
+            records = plant.next_frame()
+            for r in records:
+                if isinstance(r, SpoolState):
+                    spool = r.position_rad
+            yield records
 
     def drive(self, plant: SimPlant, t_s: float, spool_position_rad: np.ndarray) -> None:
         """Set the commands for the next frame from the encoder reading (called every frame)."""

@@ -13,15 +13,7 @@ from tests.plants.sim.helpers import quiet
 
 def run_scenario(config, name, seed, seconds):
     sc = scenarios.build(name, config, seed)
-    plant = sc.make_plant(config, seed)
-    out, spool = [], np.zeros(config.tendons.count)
-    while plant.time_s < seconds:
-        sc.drive(plant, plant.time_s, spool)
-        for r in plant.next_frame():
-            out.append(r)
-            if hasattr(r, "goal_velocity_rad_s"):
-                spool = r.position_rad
-    return out
+    return [r for frame in sc.frames(sc.make_plant(config, seed), seconds) for r in frame]
 
 
 def observe(config, records):

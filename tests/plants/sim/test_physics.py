@@ -5,7 +5,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from plants.measurements import GroundTruth
 from plants.sim.plant import SimPlant
 from tests.plants.sim.helpers import last_truth, quiet, relative_bends_rad, wind
 
@@ -131,13 +130,8 @@ def test_thirty_minutes_at_the_defaults_stay_finite_and_within_limits(config):
     sc = scenarios.build("3d-curl", config, seed=11)
     plant = sc.make_plant(config, seed=11, truth_rate_hz=10.0)
     lim = config.bend_limit_rad + np.radians(2.0)
-    spool = np.zeros(config.tendons.count)
     worst = 0.0
-    while plant.time_s < 1800.0:
-        sc.drive(plant, plant.time_s, spool)
-        for r in plant.next_frame():
-            if hasattr(r, "goal_velocity_rad_s"):
-                spool = r.position_rad
+    for _ in sc.frames(plant, 1800.0):
         q = plant.data.qpos[plant.index.bend_qpos[plant.index.bend_qpos >= 0]]
         worst = max(worst, float(np.abs(q).max()))
     assert np.all(np.isfinite(plant.data.qpos)) and np.all(np.isfinite(plant.data.qvel))

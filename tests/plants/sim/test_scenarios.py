@@ -12,14 +12,7 @@ from plants.sim import scenarios
 
 
 def drive(sc, plant, seconds):
-    out, spool = [], np.zeros(plant.config.tendons.count)
-    while plant.time_s < seconds:
-        sc.drive(plant, plant.time_s, spool)
-        for r in plant.next_frame():
-            out.append(r)
-            if hasattr(r, "goal_velocity_rad_s"):
-                spool = r.position_rad
-    return out
+    return [r for frame in sc.frames(plant, seconds) for r in frame]
 
 
 @pytest.mark.parametrize("name", scenarios.NAMES)
@@ -44,13 +37,8 @@ def test_2d_curl_stays_in_its_plane_and_curls(config):
 def test_2d_obstacle_touches_the_box(config):
     sc = scenarios.build("2d-obstacle", config, 0)
     plant = sc.make_plant(config, 0)
-    spool = np.zeros(config.tendons.count)
     contacts = 0
-    while plant.time_s < sc.curl.start_s + sc.curl.period_s / 2:
-        sc.drive(plant, plant.time_s, spool)
-        for r in plant.next_frame():
-            if hasattr(r, "goal_velocity_rad_s"):
-                spool = r.position_rad
+    for _ in sc.frames(plant, sc.curl.start_s + sc.curl.period_s / 2):
         contacts = max(contacts, plant.data.ncon)
     assert contacts > 0
 

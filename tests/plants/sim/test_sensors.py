@@ -1,13 +1,11 @@
 """IMU and magnetometer models: drift, noise, iron, conversions, coil field at the neighbour."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from plants.measurements import AttitudeFrame, MagRound
-from plants.robot import SensorConfig
 from plants.sim.imu import GameRotationVector
 from plants.sim.magnetometer import MagnetometerBank, coil_fraction
 from plants.sim.plant import SimPlant
