@@ -15,6 +15,7 @@ REGISTRY: dict[str, tuple[str, str]] = {
     "sim_rtf_n9": ("benchmarks.sim", "sim_rtf_n9"),
     "sim_rtf_n32": ("benchmarks.sim", "sim_rtf_n32"),
     "coil_field_evals_per_s": ("benchmarks.coil", "coil_field"),
+    "quaternion_update_us": ("benchmarks.observer", "quaternion_update"),
 }
 
 
