@@ -65,7 +65,7 @@ class SegmentFilter:
         return self.direction(u_q)
 
     def direction(self, u_q: np.ndarray) -> np.ndarray:
-        return Rotation.from_rotvec(self.b).apply(u_q)
+        return Rotation.from_rotvec(self.b).apply(np.array(u_q, dtype=float))
 
     def update(self, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
         """One magnetic fix (eq:eskf-update); return the innovation y."""

@@ -23,12 +23,18 @@ class Observer(Protocol):
 VARIANTS = ("fused", "quaternion", "magnetic", "accel-quat", "accel")
 
 
-def make_observer(name: str, config: RobotConfig) -> Observer:
-    """The observer variant ``name`` for this robot."""
+def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None) -> Observer:
+    """The observer variant ``name`` for this robot (``fused`` needs a ``JointModel``; ``iron``: per-board W)."""
     if name not in VARIANTS:
         raise ValueError(f"observer: expected one of {', '.join(VARIANTS)}, got {name!r}")
     if name == "quaternion":
         from estimation.quaternion import QuaternionObserver
 
         return QuaternionObserver(config.n_boards, config.pivot_spacing_m)
-    raise NotImplementedError(f"observer {name!r}: not implemented yet (issue 3); available: quaternion")
+    if name == "fused":
+        if joint_model is None:
+            raise ValueError("observer 'fused': expected a joint model (tdcr train-joint-model; --joint-model PATH), got none")
+        from estimation.fused import FusedObserver
+
+        return FusedObserver(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron)
+    raise NotImplementedError(f"observer {name!r}: not implemented yet (issue 3); available: quaternion, fused")

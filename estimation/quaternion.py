@@ -48,6 +48,7 @@ class QuaternionObserver:
         self._t0: float | None = None
         self._last_t = -np.inf
         self._last_good = None
+        self.last_rotations = None  # R_i = R(q_i) R(q_i^0)^T of every board at the latest frame
 
     def update(self, record: Record) -> Estimate | None:
         """Take one record; return an Estimate for an attitude frame once q^0 is known."""
@@ -72,7 +73,8 @@ class QuaternionObserver:
             if record.t_s - self._t0 < self.capture_s or not self._window:
                 return None
             self.q0 = mean_rotation(np.array(self._window))
-        u = quaternion_directions(relative_rotations(q / np.linalg.norm(q, axis=1, keepdims=True), self.q0))
+        self.last_rotations = relative_rotations(q / np.linalg.norm(q, axis=1, keepdims=True), self.q0)
+        u = quaternion_directions(self.last_rotations)
         n = self.n_boards - 1
         health = np.full(n, int(Health.NO_MAGNETIC_FIX), dtype=np.int64)
         health[~good[1:]] |= int(Health.BAD_QUATERNION)

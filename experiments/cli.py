@@ -31,7 +31,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from experiments.replay import run
 
-    _print_summary(run(recording=args.recording, observer=args.observer), args.json)
+    _print_summary(run(recording=args.recording, observer=args.observer, joint_model=args.joint_model), args.json)
     return 0
 
 
@@ -86,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("replay", help="replay a recording through an observer; score it when it has ground truth")
     r.add_argument("recording")
     r.add_argument("--observer", default="quaternion", choices=VARIANTS)
+    r.add_argument("--joint-model", help="joint model artifact (.npz) for the fused observer")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.set_defaults(func=_cmd_replay)
 

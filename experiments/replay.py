@@ -13,12 +13,21 @@ from plants.measurements import GroundTruth
 from plants.robot import RobotConfig
 
 
-def run(*, recording: str | Path, observer: str = "quaternion") -> dict:
-    """Feed every record of ``recording`` to ``observer``; return a summary and, with truth, the scores."""
+def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str | Path | None = None) -> dict:
+    """Feed every record of ``recording`` to ``observer``; return a summary and, with truth, the scores.
+
+    ``joint_model`` is the artifact the ``fused`` variant needs. No iron
+    calibration travels with a recording yet: W_i is the identity.
+    """
     rec = read_recording(recording)
     toml = rec.metadata.get("robot_toml")
     config = RobotConfig.from_dict(tomllib.loads(toml)) if toml else RobotConfig()
-    obs = make_observer(observer, config)
+    model = None
+    if joint_model is not None:
+        from estimation.joint_model import JointModel
+
+        model = JointModel.load(joint_model)
+    obs = make_observer(observer, config, joint_model=model)
     estimates = [e for r in rec.records if (e := obs.update(r)) is not None]
     truth = rec.of_type(GroundTruth)
     out = {"recording": str(recording), "observer": observer, "complete": rec.complete,
