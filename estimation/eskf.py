@@ -9,10 +9,7 @@ change u_hat and no fix can see it: it is damped toward zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 def log_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -31,46 +28,55 @@ def log_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return angle * axis / s
 
 
-@dataclass
-class SegmentFilter:
-    """b, P of one segment, with the random-walk and measurement noise of eq:eskf-state and eq:eskf-update.
+def rotate_by_rotvec(rv: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """exp([rv]x) v row by row (Rodrigues), (n, 3) and (n, 3) -> (n, 3)."""
+    theta = np.linalg.norm(rv, axis=1, keepdims=True)
+    small = theta < 1e-12
+    k = np.where(small, 0.0, rv / np.where(small, 1.0, theta))
+    c, s = np.cos(theta), np.sin(theta)
+    kv = np.sum(k * v, axis=1, keepdims=True)
+    return v * c + np.cross(k, v) * s + k * kv * (1 - c)
+
+
+class SegmentFilterBank:
+    """b (N, 3) and P (N, 3, 3) of every segment, with eq:eskf-state and eq:eskf-update.
 
     Parameters
     ----------
+    n : segments (joints)
     sigma_b : random-walk density of the direction error, rad / sqrt(s)
     sigma_m : standard deviation of a magnetic fix's direction, rad
     damping_s : time constant of the decay of b's unobservable component about u_q
+    p0 : initial variance, rad^2
     """
 
-    sigma_b: float
-    sigma_m: float
-    damping_s: float = 5.0
-    p0: float = 0.1
-
-    def __post_init__(self) -> None:
-        for name in ("sigma_b", "sigma_m", "damping_s", "p0"):
-            v = getattr(self, name)
+    def __init__(self, n: int, sigma_b: float, sigma_m: float, damping_s: float = 5.0, p0: float = 0.1) -> None:
+        for name, v in (("sigma_b", sigma_b), ("sigma_m", sigma_m), ("damping_s", damping_s), ("p0", p0)):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"segment filter: expected {name} > 0, got {v!r}")
-        self.b = np.zeros(3)
-        self.P = self.p0 * np.eye(3)
+        if n < 1:
+            raise ValueError(f"segment filter: expected at least one segment, got {n}")
+        self.sigma_b, self.sigma_m, self.damping_s, self.p0 = sigma_b, sigma_m, damping_s, p0
+        self.b = np.zeros((n, 3))
+        self.P = np.tile(p0 * np.eye(3), (n, 1, 1))
 
     def predict(self, dt_s: float, u_q: np.ndarray) -> np.ndarray:
-        """P <- P + sigma_b^2 dt I (eq:eskf-state); damp b about u_q; return u_hat = exp([b]x) u_q."""
+        """P <- P + sigma_b^2 dt I (eq:eskf-state); damp b about u_q; return u_hat = exp([b]x) u_q (N, 3)."""
         if dt_s < 0:
             raise ValueError(f"segment filter: expected dt >= 0 s, got {dt_s}")
         self.P = self.P + (self.sigma_b**2 * dt_s) * np.eye(3)
-        along = float(self.b @ u_q)
+        along = np.sum(self.b * u_q, axis=1, keepdims=True)
         self.b = self.b - (1.0 - np.exp(-dt_s / self.damping_s)) * along * u_q
-        return self.direction(u_q)
+        return self.directions(u_q)
 
-    def direction(self, u_q: np.ndarray) -> np.ndarray:
-        return Rotation.from_rotvec(self.b).apply(np.array(u_q, dtype=float))
+    def directions(self, u_q: np.ndarray) -> np.ndarray:
+        return rotate_by_rotvec(self.b, np.asarray(u_q, dtype=float))
 
-    def update(self, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
-        """One magnetic fix (eq:eskf-update); return the innovation y."""
-        y = log_between(u_q, u_m) - self.b
-        K = self.P @ np.linalg.inv(self.P + self.sigma_m**2 * np.eye(3))
-        self.b = self.b + K @ y
-        self.P = (np.eye(3) - K) @ self.P
+    def update(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
+        """One magnetic fix of segment i (eq:eskf-update); return the innovation y."""
+        y = log_between(u_q, u_m) - self.b[i]
+        P = self.P[i]
+        K = P @ np.linalg.inv(P + self.sigma_m**2 * np.eye(3))
+        self.b[i] = self.b[i] + K @ y
+        self.P[i] = (np.eye(3) - K) @ P
         return y

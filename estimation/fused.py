@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from estimation.calibration import fit_alignment
 from estimation.chain import backbone_points, tip_height_m
 from estimation.coil_field import CoilFieldExtractor, CoilPulse
-from estimation.eskf import SegmentFilter
+from estimation.eskf import SegmentFilterBank
 from estimation.estimate import Estimate, Health
 from estimation.joint_model import JointModel
 from estimation.quaternion import QuaternionObserver
@@ -68,7 +68,7 @@ class FusedObserver:
         n = self.n_boards - 1
         self.chain = QuaternionObserver(self.n_boards, self.L)
         self.coil = CoilFieldExtractor(self.n_boards)
-        self.filters = [SegmentFilter(self.sigma_b, self.sigma_m) for _ in range(n)]
+        self.filters = SegmentFilterBank(n, self.sigma_b, self.sigma_m)
         self.align = np.tile(np.eye(3), (self.n_boards, 1, 1))
         self._pairs: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(self.n_boards)]
         self._aligned = False
@@ -83,7 +83,7 @@ class FusedObserver:
         """R_{i-1} for joint i (1-based), from the quaternion or the parent's fused estimate."""
         R = self.chain.last_rotations[i - 1]
         if self.parent == "fused" and i >= 2:
-            R = Rotation.from_rotvec(self.filters[i - 2].b) * R
+            R = Rotation.from_rotvec(self.filters.b[i - 2]) * R
         return R
 
     def _on_pulse(self, pulse: CoilPulse) -> None:
@@ -101,7 +101,7 @@ class FusedObserver:
             return
         v = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
         u_m = R_par.apply(v)
-        self.filters[i - 1].update(u_q, u_m / np.linalg.norm(u_m))
+        self.filters.update(i - 1, u_q, u_m / np.linalg.norm(u_m))
         self._fix_t[i - 1] = pulse.t_s
 
     def _fit_alignments(self) -> None:
@@ -130,13 +130,13 @@ class FusedObserver:
         dt = 0.0 if self._t_last is None else record.t_s - self._t_last
         self._t_last = record.t_s
         self._u_q = np.array(est.directions_W)  # writable: scipy refuses read-only buffers
-        u = np.array([f.predict(dt, uq) for f, uq in zip(self.filters, est.directions_W)])
+        u = self.filters.predict(dt, self._u_q)
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         age = record.t_s - self._fix_t
         health = est.health & ~int(Health.NO_MAGNETIC_FIX)
         health = np.where(np.isinf(age), health | int(Health.NO_MAGNETIC_FIX), health)
         health = np.where(np.isfinite(age) & (age > STALE_AFTER_S), health | int(Health.STALE_MAGNETIC_FIX), health)
         health = np.where(self._bad_field, health | int(Health.BAD_FIELD), health)
-        cov = np.array([f.P for f in self.filters])
+        cov = self.filters.P.copy()
         return Estimate(record.t_s, backbone_points(u, self.L), u, tip_height_m(u, self.L), health.astype(np.int64),
                         cov, age)

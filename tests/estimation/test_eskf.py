@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimation.eskf import SegmentFilter, log_between
+from estimation.eskf import SegmentFilterBank, log_between, rotate_by_rotvec
 
 
 def unit(v):
-    return np.asarray(v, float) / np.linalg.norm(v)
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
 def test_log_between_is_the_minimum_rotation():
@@ -24,42 +25,50 @@ def test_log_between_is_the_minimum_rotation():
     np.testing.assert_allclose(Rotation.from_rotvec(log_between(u, -u)).apply(u), -u, atol=1e-12)
 
 
+def test_vectorized_rotation_matches_scipy():
+    rng = np.random.default_rng(3)
+    rv, v = rng.normal(0, 0.5, (20, 3)), rng.normal(size=(20, 3))
+    rv[0] = 0.0
+    np.testing.assert_allclose(rotate_by_rotvec(rv, v), Rotation.from_rotvec(rv).apply(v), atol=1e-12)
+
+
 def test_fixes_pull_the_direction_onto_the_magnetic_one():
     rng = np.random.default_rng(1)
-    u_q = unit([0.2, 0.1, -1.0])
+    u_q = unit(np.array([[0.2, 0.1, -1.0], [0.0, -0.3, -1.0]]))
     drift = Rotation.from_rotvec([0.0, 0.0, 0.15])  # a heading error of the quaternion chain
     u_true = drift.apply(u_q)
-    f = SegmentFilter(sigma_b=1e-3, sigma_m=np.radians(5.0))
+    bank = SegmentFilterBank(2, sigma_b=1e-3, sigma_m=np.radians(5.0))
     for _ in range(200):
-        f.predict(3.0, u_q)
-        noisy = Rotation.from_rotvec(rng.normal(0, np.radians(5.0) / np.sqrt(2), 3)).apply(u_true)
-        f.update(u_q, unit(noisy))
-    est = f.direction(u_q)
-    assert np.degrees(np.arccos(np.clip(est @ u_true, -1, 1))) < 1.5
-    assert np.trace(f.P) < 3 * np.radians(5.0) ** 2 / 20  # many fixes shrank the covariance
+        bank.predict(3.0, u_q)
+        for i in range(2):
+            noisy = Rotation.from_rotvec(rng.normal(0, np.radians(5.0) / np.sqrt(2), 3)).apply(u_true[i])
+            bank.update(i, u_q[i], unit(noisy))
+    est = bank.directions(u_q)
+    assert np.degrees(np.arccos(np.clip(np.sum(est * u_true, axis=1), -1, 1))).max() < 1.5
+    assert np.trace(bank.P[0]) < 3 * np.radians(5.0) ** 2 / 20  # many fixes shrank the covariance
 
 
 def test_covariance_follows_the_scalar_kalman_recursion():
-    f = SegmentFilter(sigma_b=0.01, sigma_m=0.1, p0=0.04)
-    u = unit([0, 0, -1.0])
-    f.predict(2.0, u)
+    bank = SegmentFilterBank(1, sigma_b=0.01, sigma_m=0.1, p0=0.04)
+    u = unit(np.array([[0, 0, -1.0]]))
+    bank.predict(2.0, u)
     p_prior = 0.04 + 0.01**2 * 2.0
-    np.testing.assert_allclose(f.P, p_prior * np.eye(3))
-    f.update(u, unit([0.05, 0, -1.0]))
-    np.testing.assert_allclose(f.P, p_prior * 0.01 / (p_prior + 0.01) * np.eye(3), rtol=1e-12)
+    np.testing.assert_allclose(bank.P[0], p_prior * np.eye(3))
+    bank.update(0, u[0], unit([0.05, 0, -1.0]))
+    np.testing.assert_allclose(bank.P[0], p_prior * 0.01 / (p_prior + 0.01) * np.eye(3), rtol=1e-12)
 
 
 def test_the_unobservable_component_is_damped_and_does_not_move_the_estimate():
-    u = unit([0.1, -0.2, -1.0])
-    f = SegmentFilter(sigma_b=1e-3, sigma_m=0.1, damping_s=2.0)
-    f.b = 0.3 * u  # pure rotation about u_q
-    np.testing.assert_allclose(f.direction(u), u, atol=1e-12)
-    f.predict(2.0, u)
-    assert np.linalg.norm(f.b) == pytest.approx(0.3 * np.exp(-1.0), rel=1e-9)
+    u = unit(np.array([[0.1, -0.2, -1.0]]))
+    bank = SegmentFilterBank(1, sigma_b=1e-3, sigma_m=0.1, damping_s=2.0)
+    bank.b[0] = 0.3 * u[0]  # pure rotation about u_q
+    np.testing.assert_allclose(bank.directions(u), u, atol=1e-12)
+    bank.predict(2.0, u)
+    assert np.linalg.norm(bank.b[0]) == pytest.approx(0.3 * np.exp(-1.0), rel=1e-9)
 
 
 def test_bad_parameters_are_rejected():
     with pytest.raises(ValueError, match="sigma_m > 0"):
-        SegmentFilter(sigma_b=1e-3, sigma_m=0.0)
+        SegmentFilterBank(2, sigma_b=1e-3, sigma_m=0.0)
     with pytest.raises(ValueError, match="dt >= 0"):
-        SegmentFilter(sigma_b=1e-3, sigma_m=0.1).predict(-1.0, unit([0, 0, -1.0]))
+        SegmentFilterBank(1, sigma_b=1e-3, sigma_m=0.1).predict(-1.0, unit(np.array([[0, 0, -1.0]])))

@@ -45,7 +45,7 @@ def test_fused_tracks_like_the_chain_in_a_short_trial_and_applies_fixes(config, 
     assert np.all(last.mag_fix_age_s < 2 * period)              # every joint corrected since the window ended
     assert not np.any(last.health & Health.NO_MAGNETIC_FIX)
     assert np.all(np.isinf(est[10].mag_fix_age_s))              # none inside the initialization window
-    assert np.all(np.linalg.eigvalsh(last.covariance) < fused.filters[0].p0)  # fixes shrank P
+    assert np.all(np.linalg.eigvalsh(last.covariance) < fused.filters.p0)  # fixes shrank P
 
 
 def test_fused_needs_matching_calibration(config, minute):
