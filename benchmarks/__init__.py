@@ -16,6 +16,7 @@ REGISTRY: dict[str, tuple[str, str]] = {
     "sim_rtf_n32": ("benchmarks.sim", "sim_rtf_n32"),
     "coil_field_evals_per_s": ("benchmarks.coil", "coil_field"),
     "quaternion_update_us": ("benchmarks.observer", "quaternion_update"),
+    "observer_update_us": ("benchmarks.observer", "fused_update"),
 }
 
 

@@ -1,4 +1,4 @@
-"""Observer cost per attitude frame (the variants built so far: quaternion)."""
+"""Observer cost per attitude frame: the quaternion chain and the fused observer (median of frame updates)."""
 
 from __future__ import annotations
 
@@ -23,8 +23,15 @@ def _frames(n_boards: int, count: int, seed: int = 0) -> list[AttitudeFrame]:
     return out
 
 
-def _update_us(n_modules: int, frames: int) -> float:
-    obs = QuaternionObserver(n_modules + 1, 0.029, q0_xyzw=_frames(n_modules + 1, 1)[0].quat_xyzw)
+def _update_us(n_modules: int, frames: int, model=None) -> float:
+    q0 = _frames(n_modules + 1, 1)[0].quat_xyzw
+    if model is None:
+        obs = QuaternionObserver(n_modules + 1, 0.029, q0_xyzw=q0)
+    else:
+        from estimation.fused import FusedObserver
+
+        obs = FusedObserver(n_modules + 1, 0.029, model)
+        obs.chain = QuaternionObserver(n_modules + 1, 0.029, q0_xyzw=q0)
     stream = _frames(n_modules + 1, frames, seed=1)
     times = []
     for f in stream:
@@ -38,3 +45,17 @@ def quaternion_update(quick: bool = False) -> list[dict]:
     frames = 100 if quick else 400
     return [{"name": f"quaternion_update_us_n{n}", "value": _update_us(n, frames),
              "unit": "us per attitude frame, median (quaternion variant)"} for n in (9, 100, 1000)]
+
+
+def fused_update(quick: bool = False) -> list[dict]:
+    """Needs torch (a small joint model is trained first, ~2 s)."""
+    from estimation.joint_data import JointDataset
+    from estimation.training import train_joint_model
+    from plants.robot import RobotConfig
+    from plants.sim.training_rig import collect
+
+    data = JointDataset.from_rig(collect(RobotConfig(), 1500, 2, seed=0))
+    model, _ = train_joint_model(data, holdout_sessions=[1], epochs=10)
+    frames = 100 if quick else 400
+    return [{"name": f"observer_update_us_n{n}", "value": _update_us(n, frames, model),
+             "unit": "us per attitude frame, median (fused observer)"} for n in (9, 100, 1000)]

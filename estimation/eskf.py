@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from estimation.fast_chain import rotate_by_rotvecs
+
 
 def log_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Log(u -> v): the minimum rotation (rotation vector, perpendicular to u) taking unit u onto unit v."""
@@ -26,16 +28,6 @@ def log_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
             p = np.cross(u, [0.0, 1.0, 0.0])
         return np.pi * p / np.linalg.norm(p)
     return angle * axis / s
-
-
-def rotate_by_rotvec(rv: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """exp([rv]x) v row by row (Rodrigues), (n, 3) and (n, 3) -> (n, 3)."""
-    theta = np.linalg.norm(rv, axis=1, keepdims=True)
-    small = theta < 1e-12
-    k = np.where(small, 0.0, rv / np.where(small, 1.0, theta))
-    c, s = np.cos(theta), np.sin(theta)
-    kv = np.sum(k * v, axis=1, keepdims=True)
-    return v * c + np.cross(k, v) * s + k * kv * (1 - c)
 
 
 class SegmentFilterBank:
@@ -70,7 +62,7 @@ class SegmentFilterBank:
         return self.directions(u_q)
 
     def directions(self, u_q: np.ndarray) -> np.ndarray:
-        return rotate_by_rotvec(self.b, np.asarray(u_q, dtype=float))
+        return rotate_by_rotvecs(self.b, np.ascontiguousarray(u_q, dtype=float))
 
     def update(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
         """One magnetic fix of segment i (eq:eskf-update); return the innovation y."""

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimation.chain import backbone_points, mean_rotation, quaternion_directions, relative_rotations, tip_height_m
+from estimation.chain import backbone_points, mean_rotation, relative_rotations, tip_height_m
+from estimation.fast_chain import directions_from_quaternions
 from estimation.estimate import Estimate, Health
 from plants.measurements import AttitudeFrame, Record
 
@@ -48,7 +49,12 @@ class QuaternionObserver:
         self._t0: float | None = None
         self._last_t = -np.inf
         self._last_good = None
-        self.last_rotations = None  # R_i = R(q_i) R(q_i^0)^T of every board at the latest frame
+        self._last_q = None
+
+    @property
+    def last_rotations(self):
+        """R_i = R(q_i) R(q_i^0)^T of every board at the latest frame (scipy Rotation), or None."""
+        return None if self._last_q is None else relative_rotations(self._last_q, self.q0)
 
     def update(self, record: Record) -> Estimate | None:
         """Take one record; return an Estimate for an attitude frame once q^0 is known."""
@@ -73,8 +79,9 @@ class QuaternionObserver:
             if record.t_s - self._t0 < self.capture_s or not self._window:
                 return None
             self.q0 = mean_rotation(np.array(self._window))
-        self.last_rotations = relative_rotations(q / np.linalg.norm(q, axis=1, keepdims=True), self.q0)
-        u = quaternion_directions(self.last_rotations)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        self._last_q = q
+        u = directions_from_quaternions(q, self.q0)
         n = self.n_boards - 1
         health = np.full(n, int(Health.NO_MAGNETIC_FIX), dtype=np.int64)
         health[~good[1:]] |= int(Health.BAD_QUATERNION)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimation.eskf import SegmentFilterBank, log_between, rotate_by_rotvec
+from estimation.eskf import SegmentFilterBank, log_between
+from estimation.fast_chain import rotate_by_rotvecs
 
 
 def unit(v):
@@ -29,7 +30,7 @@ def test_vectorized_rotation_matches_scipy():
     rng = np.random.default_rng(3)
     rv, v = rng.normal(0, 0.5, (20, 3)), rng.normal(size=(20, 3))
     rv[0] = 0.0
-    np.testing.assert_allclose(rotate_by_rotvec(rv, v), Rotation.from_rotvec(rv).apply(v), atol=1e-12)
+    np.testing.assert_allclose(rotate_by_rotvecs(rv, v), Rotation.from_rotvec(rv).apply(v), atol=1e-12)
 
 
 def test_fixes_pull_the_direction_onto_the_magnetic_one():
