@@ -31,10 +31,12 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
         from estimation.quaternion import QuaternionObserver
 
         return QuaternionObserver(config.n_boards, config.pivot_spacing_m)
-    if name == "fused":
+    if name in ("fused", "magnetic"):
         if joint_model is None:
-            raise ValueError("observer 'fused': expected a joint model (tdcr train-joint-model; --joint-model PATH), got none")
+            raise ValueError(f"observer {name!r}: expected a joint model (tdcr train-joint-model; --joint-model PATH), got none")
         from estimation.fused import FusedObserver
+        from estimation.magnetic import MagneticObserver
 
-        return FusedObserver(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron)
-    raise NotImplementedError(f"observer {name!r}: not implemented yet (issue 3); available: quaternion, fused")
+        cls = FusedObserver if name == "fused" else MagneticObserver
+        return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron)
+    raise NotImplementedError(f"observer {name!r}: not implemented yet (issue 3); available: quaternion, fused, magnetic")

@@ -54,3 +54,20 @@ def test_fused_needs_matching_calibration(config, minute):
         FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=np.zeros((3, 3, 3)))
     with pytest.raises(ValueError, match="expected parent 'fused' or 'quaternion'"):
         FusedObserver(config.n_boards, config.pivot_spacing_m, model, parent="base")
+
+
+def test_magnetic_only_follows_the_fixes_without_drift_or_quaternions(config, minute):
+    from estimation.magnetic import MagneticObserver
+
+    model, iron, records = minute
+    truth = [r for r in records if isinstance(r, GroundTruth)]
+    mag = MagneticObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=45.0)
+    est = [e for r in records if (e := mag.update(r)) is not None]
+    after = [e for e in est if e.t_s > 45.0 + config.n_modules * config.bus.pair_period_s]
+    s = score(after, truth)
+    # sparse fixes (one per joint per 2.7 s) during motion: worse than the chain, as in the paper
+    assert 1.0 < s.backbone_rmse_mm < 40.0
+    assert not np.any(after[-1].health & Health.NO_MAGNETIC_FIX)
+    inside = [e for e in est if e.t_s < 40.0]
+    assert np.all(inside[-1].health & Health.NO_MAGNETIC_FIX)
+    np.testing.assert_allclose(inside[-1].directions_W, np.tile([0, 0, -1.0], (config.n_modules, 1)))

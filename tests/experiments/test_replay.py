@@ -15,7 +15,7 @@ def test_replay_scores_the_quaternion_chain_and_refuses_unbuilt_variants(tmp_pat
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["complete"] and summary["estimates"] > 50
     assert 0 < summary["backbone_rmse_mm"] < 5.0 and summary["tip_rmse_mm"] < 8.0
-    bad = subprocess.run([sys.executable, "-m", "experiments.cli", "replay", str(path), "--observer", "magnetic"],
+    bad = subprocess.run([sys.executable, "-m", "experiments.cli", "replay", str(path), "--observer", "accel"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "not implemented yet" in bad.stderr
     no_model = subprocess.run([sys.executable, "-m", "experiments.cli", "replay", str(path), "--observer", "fused"],
