@@ -343,10 +343,7 @@ class SimPlant:
     def _spool_state(self, t_s: float, row: np.ndarray) -> SpoolState:
         lay, r = self.index.sensors, self.config.spool.radius_m
         sp = self.spools
-        ticks = np.round(row[lay.spool_pos] / r / (2 * np.pi) * sp.config.ticks_per_rev)
-        unit = sp.config.velocity_unit_rev_per_min * 2 * np.pi / 60.0
-        vel = np.round(row[lay.spool_vel] / r / unit) * unit
-        return SpoolState(t_s, ticks * (2 * np.pi / sp.config.ticks_per_rev), vel,
+        return SpoolState(t_s, sp.reported_position_rad(row[lay.spool_pos] / r), sp.reported_velocity_rad_s(row[lay.spool_vel] / r),
                           sp.goal_velocity_rad_s.copy(), sp.torque_enabled.copy())
 
     def _run(self, events: list, end_tick: int) -> list[Record]:

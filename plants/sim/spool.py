@@ -60,15 +60,20 @@ class SpoolBank:
         return steps
 
     # --- register views ---------------------------------------------------
-    def present_position_ticks(self) -> np.ndarray:
-        return np.round(self.position_rad / (2 * np.pi) * self.config.ticks_per_rev).astype(np.int64)
+    def position_ticks(self, position_rad: np.ndarray) -> np.ndarray:
+        """Present Position register (4096 ticks per turn) of a spool angle."""
+        return np.round(np.asarray(position_rad) / (2 * np.pi) * self.config.ticks_per_rev).astype(np.int64)
 
-    def present_velocity_units(self) -> np.ndarray:
-        rpm = self.velocity_rad_s * 60.0 / (2 * np.pi)
+    def velocity_units(self, velocity_rad_s: np.ndarray) -> np.ndarray:
+        """Present Velocity register (0.229 rev/min units) of a spool speed."""
+        rpm = np.asarray(velocity_rad_s) * 60.0 / (2 * np.pi)
         return np.round(rpm / self.config.velocity_unit_rev_per_min).astype(np.int64)
 
-    def reported_position_rad(self) -> np.ndarray:
-        return self.present_position_ticks() * (2 * np.pi / self.config.ticks_per_rev)
+    def reported_position_rad(self, position_rad: np.ndarray | None = None) -> np.ndarray:
+        """What the register reports, back in rad (of ``position_rad``, default the current state)."""
+        ticks = self.position_ticks(self.position_rad if position_rad is None else position_rad)
+        return ticks * (2 * np.pi / self.config.ticks_per_rev)
 
-    def reported_velocity_rad_s(self) -> np.ndarray:
-        return self.present_velocity_units() * (self.config.velocity_unit_rev_per_min * 2 * np.pi / 60.0)
+    def reported_velocity_rad_s(self, velocity_rad_s: np.ndarray | None = None) -> np.ndarray:
+        units = self.velocity_units(self.velocity_rad_s if velocity_rad_s is None else velocity_rad_s)
+        return units * (self.config.velocity_unit_rev_per_min * 2 * np.pi / 60.0)

@@ -136,3 +136,18 @@ def test_thirty_minutes_at_the_defaults_stay_finite_and_within_limits(config):
         worst = max(worst, float(np.abs(q).max()))
     assert np.all(np.isfinite(plant.data.qpos)) and np.all(np.isfinite(plant.data.qvel))
     assert worst < lim
+
+
+def test_spool_states_report_dynamixel_register_resolution(config):
+    plant = SimPlant(config, seed=8)
+    records = wind(plant, 0, 1.3, 1.0)
+    states = [r for r in records if hasattr(r, "goal_velocity_rad_s")]
+    pos = np.array([s.position_rad for s in states])
+    vel = np.array([s.velocity_rad_s for s in states])
+    tick = 2 * np.pi / config.spool.ticks_per_rev
+    unit = config.spool.velocity_unit_rev_per_min * 2 * np.pi / 60
+    np.testing.assert_allclose(pos / tick, np.round(pos / tick), atol=1e-9)
+    np.testing.assert_allclose(vel / unit, np.round(vel / unit), atol=1e-9)
+    # the servo followed its 1.3 rad/s goal (profile acceleration first), winding tendon 0
+    assert pos[-1, 0] == pytest.approx(1.3 * 1.0 - 1.3**2 / (2 * config.spool.acceleration_limit_rad_s2), abs=0.08)
+    assert vel[-1, 0] == pytest.approx(1.3, abs=0.05)
