@@ -120,23 +120,29 @@ class FusedObserver:
             self._on_pulse(pulse)
         if not isinstance(record, AttitudeFrame):
             return None
-        est = self.chain.update(record)
-        if est is None:
+        chain = self.chain.update(record)
+        if chain is None:
             return None
         if self._t_start is None:
             self._t_start = record.t_s
+        self._u_q = np.array(chain.directions_W)  # writable: scipy refuses read-only buffers
         if not self._aligned and record.t_s - self._t_start >= self.init_s:
             self._fit_alignments()
         dt = 0.0 if self._t_last is None else record.t_s - self._t_last
         self._t_last = record.t_s
-        self._u_q = np.array(est.directions_W)  # writable: scipy refuses read-only buffers
-        u = self.filters.predict(dt, self._u_q)
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        u, cov = self._directions(dt)
         age = record.t_s - self._fix_t
-        health = est.health & ~int(Health.NO_MAGNETIC_FIX)
-        health = np.where(np.isinf(age), health | int(Health.NO_MAGNETIC_FIX), health)
-        health = np.where(np.isfinite(age) & (age > STALE_AFTER_S), health | int(Health.STALE_MAGNETIC_FIX), health)
-        health = np.where(self._bad_field, health | int(Health.BAD_FIELD), health)
-        cov = self.filters.P.copy()
-        return Estimate(record.t_s, backbone_points(u, self.L), u, tip_height_m(u, self.L), health.astype(np.int64),
-                        cov, age)
+        health = self._health(chain.health & ~int(Health.NO_MAGNETIC_FIX), age)
+        return Estimate(record.t_s, backbone_points(u, self.L), u, tip_height_m(u, self.L), health, cov, age)
+
+    def _directions(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """This frame's joint directions (N, 3) and their covariance (N, 3, 3): eq:eskf-state."""
+        u = self.filters.predict(dt_s, self._u_q)
+        return u / np.linalg.norm(u, axis=1, keepdims=True), self.filters.P.copy()
+
+    def _health(self, base: np.ndarray, age_s: np.ndarray) -> np.ndarray:
+        """Per-segment flags: no fix yet, a stale fix, a rejected field."""
+        h = np.asarray(base, dtype=np.int64)
+        h = np.where(np.isinf(age_s), h | int(Health.NO_MAGNETIC_FIX), h)
+        h = np.where(np.isfinite(age_s) & (age_s > STALE_AFTER_S), h | int(Health.STALE_MAGNETIC_FIX), h)
+        return np.where(self._bad_field, h | int(Health.BAD_FIELD), h).astype(np.int64)

@@ -5,8 +5,8 @@ v_i = M_e f(A_i W_i dB_i). Under the no-twist joint model the chain of those
 swings fixes every module's attitude from the base: R_0 = I,
 u_i = R_{i-1} v_i, R_i = R_{i-1} Swing(e -> v_i). No quaternion enters
 after the initialization window (which, as for the fused observer, fits A_i
-against the quaternion chain). A joint without a fix yet hangs straight in
-its parent's frame and is flagged NO_MAGNETIC_FIX.
+against the quaternion chain). A joint without a fix yet hangs straight in its parent's frame and is
+flagged NO_MAGNETIC_FIX.
 """
 
 from __future__ import annotations
@@ -14,12 +14,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import E_AXIS, backbone_points, tip_height_m
-from estimation.eskf import log_between
-from estimation.estimate import Estimate, Health
-from estimation.fused import STALE_AFTER_S, FusedObserver
+from estimation.chain import E_AXIS
 from estimation.coil_field import CoilPulse
-from plants.measurements import AttitudeFrame, Record
+from estimation.eskf import log_between
+from estimation.fused import FusedObserver
 
 
 class MagneticObserver(FusedObserver):
@@ -44,30 +42,12 @@ class MagneticObserver(FusedObserver):
         self.v[i - 1] = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
         self._fix_t[i - 1] = pulse.t_s
 
-    def update(self, record: Record) -> Estimate | None:
-        pulse = self.coil.update(record)
-        if pulse is not None:
-            self._on_pulse(pulse)
-        if not isinstance(record, AttitudeFrame):
-            return None
-        est = self.chain.update(record)  # the quaternion chain only serves the initialization window
-        if est is None:
-            return None
-        if self._t_start is None:
-            self._t_start = record.t_s
-        self._u_q = np.array(est.directions_W)
-        if not self._aligned and record.t_s - self._t_start >= self.init_s:
-            self._fit_alignments()
+    def _directions(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Chain the latest fixes from the base: u_i = R_{i-1} v_i, R_i = R_{i-1} Swing(e -> v_i)."""
         n = self.n_boards - 1
         u = np.empty((n, 3))
         R = Rotation.identity()
         for k in range(n):
             u[k] = R.apply(self.v[k])
             R = R * Rotation.from_rotvec(log_between(E_AXIS, self.v[k]))
-        age = record.t_s - self._fix_t
-        health = np.zeros(n, dtype=np.int64)
-        health = np.where(np.isinf(age), health | int(Health.NO_MAGNETIC_FIX), health)
-        health = np.where(np.isfinite(age) & (age > STALE_AFTER_S), health | int(Health.STALE_MAGNETIC_FIX), health)
-        health = np.where(self._bad_field, health | int(Health.BAD_FIELD), health)
-        return Estimate(record.t_s, backbone_points(u, self.L), u, tip_height_m(u, self.L), health,
-                        np.full((n, 3, 3), self.sigma_m**2 / 2) * np.eye(3), age)
+        return u, np.tile((self.sigma_m**2 / 2) * np.eye(3), (n, 1, 1))
