@@ -31,6 +31,10 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
         from estimation.quaternion import QuaternionObserver
 
         return QuaternionObserver(config.n_boards, config.pivot_spacing_m)
+    if name in ("accel-quat", "accel"):
+        from estimation.inertial import InertialObserver
+
+        return InertialObserver(config.n_boards, config.pivot_spacing_m, constrained=name == "accel-quat")
     if name in ("fused", "magnetic"):
         if joint_model is None:
             raise ValueError(f"observer {name!r}: expected a joint model (tdcr train-joint-model; --joint-model PATH), got none")
@@ -39,4 +43,4 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
 
         cls = FusedObserver if name == "fused" else MagneticObserver
         return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron)
-    raise NotImplementedError(f"observer {name!r}: not implemented yet (issue 3); available: quaternion, fused, magnetic")
+    raise AssertionError(f"observer {name!r}: listed in VARIANTS but not built")  # pragma: no cover

@@ -7,7 +7,7 @@ import sys
 from experiments.simulate import run as simulate
 
 
-def test_replay_scores_the_quaternion_chain_and_refuses_unbuilt_variants(tmp_path):
+def test_replay_scores_the_variants_and_needs_a_model_for_the_fused_one(tmp_path):
     path = tmp_path / "curl.mcap"
     simulate(scenario="3d-curl", seconds=4.0, seed=2, out=path, progress=False, plot=False)
     proc = subprocess.run([sys.executable, "-m", "experiments.cli", "replay", str(path), "--observer", "quaternion",
@@ -15,9 +15,9 @@ def test_replay_scores_the_quaternion_chain_and_refuses_unbuilt_variants(tmp_pat
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["complete"] and summary["estimates"] > 50
     assert 0 < summary["backbone_rmse_mm"] < 5.0 and summary["tip_rmse_mm"] < 8.0
-    bad = subprocess.run([sys.executable, "-m", "experiments.cli", "replay", str(path), "--observer", "accel"],
-                         capture_output=True, text=True)
-    assert bad.returncode == 2 and "not implemented yet" in bad.stderr
+    inertial = subprocess.run([sys.executable, "-m", "experiments.cli", "replay", str(path), "--observer", "accel",
+                               "--json"], capture_output=True, text=True, check=True)
+    assert json.loads(inertial.stdout.strip().splitlines()[-1])["backbone_rmse_mm"] > 20.0  # it saturates
     no_model = subprocess.run([sys.executable, "-m", "experiments.cli", "replay", str(path), "--observer", "fused"],
                               capture_output=True, text=True)
     assert no_model.returncode == 2 and "expected a joint model" in no_model.stderr

@@ -1,0 +1,102 @@
+"""The inertial baselines of the paper's Table I: positions by integrating acceleration.
+
+The paper gives them one line each ("constrained acceleration + quaternions",
+"acceleration only") and says they "saturated in every trial ... consistent
+with joint accelerations below residual accelerometer bias". Our reading:
+
+* ``accel-quat``: each board's specific force is turned into the world (its
+  Game Rotation Vector, relative to the straight reference) and gravity is
+  removed; the result is integrated twice from rest into a displacement of
+  the board, and the chain is rebuilt under the fixed pivot spacing:
+  p_i = p_{i-1} + L (x_i - p_{i-1}) / |x_i - p_{i-1}|, with x_i the straight
+  pivot position plus board i's displacement.
+* ``accel``: no attitude at all: the specific force minus its straight-hanging
+  mean is integrated twice in the board's own frame taken as fixed, and the
+  points are x_i themselves, only kept within the chain's reach
+  (|p_i| <= i L): they saturate there.
+
+Both start from rest after the first 0.5 s (the straight-hanging specific
+force is captured there).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from estimation.chain import E_AXIS, tip_height_m
+from estimation.estimate import Estimate, Health
+from estimation.quaternion import check_quaternions
+from plants.measurements import AttitudeFrame, Record
+
+GRAVITY_M_S2 = 9.81
+
+
+class InertialObserver:
+    """See the module docstring; ``constrained`` selects accel-quat (True) or accel (False)."""
+
+    def __init__(self, n_boards: int, pivot_spacing_m: float, *, constrained: bool, capture_s: float = 0.5) -> None:
+        if n_boards < 2:
+            raise ValueError(f"observer: expected at least 2 boards (a base and one module), got {n_boards}")
+        self.name = "accel-quat" if constrained else "accel"
+        self.n_boards, self.L, self.constrained, self.capture_s = n_boards, pivot_spacing_m, constrained, capture_s
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.n_boards
+        self._window_a: list[np.ndarray] = []
+        self._t0: float | None = None
+        self._t_last: float | None = None
+        self.a0: np.ndarray | None = None  # mean specific force while hanging straight
+        self.vel = np.zeros((n, 3))
+        self.disp = np.zeros((n, 3))
+        self._last_t = -np.inf
+
+    def update(self, record: Record) -> Estimate | None:
+        if not isinstance(record, AttitudeFrame):
+            return None
+        if record.t_s < self._last_t:
+            raise ValueError(f"observer: expected non-decreasing stamps, got {record.t_s} after {self._last_t}")
+        self._last_t = record.t_s
+        if record.n_boards != self.n_boards:
+            raise ValueError(f"observer: expected {self.n_boards} boards in a frame, got {record.n_boards}")
+        good = check_quaternions(record.quat_xyzw) & np.all(np.isfinite(record.accel_S), axis=1)
+        if self.a0 is None:
+            if self._t0 is None:
+                self._t0 = record.t_s
+            if good.all():
+                self._window_a.append(record.accel_S)
+            if record.t_s - self._t0 < self.capture_s or not self._window_a:
+                return None
+            self.a0 = np.mean(self._window_a, axis=0)
+            self._t_last = record.t_s
+        dt = record.t_s - self._t_last
+        self._t_last = record.t_s
+        a = np.where(good[:, None], record.accel_S, self.a0)
+        if self.constrained:
+            # the Game Rotation Vector's frame has z up: specific force into it, minus gravity
+            q = np.where(good[:, None], record.quat_xyzw, [0.0, 0.0, 0.0, 1.0])
+            lin = Rotation.from_quat(q).apply(a) - np.array([0.0, 0.0, GRAVITY_M_S2])
+        else:
+            lin = a - self.a0                                   # the board taken as never rotating
+        self.vel += lin * dt
+        self.disp += self.vel * dt
+        n = self.n_boards - 1
+        straight = np.column_stack([np.zeros(n + 1), np.zeros(n + 1), -self.L * np.arange(n + 1)])
+        x = straight[1:] + self.disp[1:]
+        p = np.zeros((n + 1, 3))
+        if self.constrained:
+            for i in range(1, n + 1):
+                d = x[i - 1] - p[i - 1]
+                norm = np.linalg.norm(d)
+                p[i] = p[i - 1] + self.L * (d / norm if norm > 1e-12 else E_AXIS)
+        else:
+            reach = self.L * np.arange(1, n + 1)
+            r = np.linalg.norm(x, axis=1)
+            p[1:] = x * np.minimum(1.0, reach / np.maximum(r, 1e-12))[:, None]
+        seg = np.diff(p, axis=0)
+        norms = np.linalg.norm(seg, axis=1, keepdims=True)
+        u = np.where(norms > 1e-12, seg / np.maximum(norms, 1e-12), E_AXIS)
+        health = np.full(n, int(Health.NO_MAGNETIC_FIX), dtype=np.int64)
+        health[~good[1:]] |= int(Health.BAD_QUATERNION)
+        return Estimate(record.t_s, p, u, tip_height_m(u, self.L), health, np.zeros((n, 3, 3)), np.full(n, np.inf))
