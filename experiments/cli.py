@@ -44,6 +44,20 @@ def _cmd_train_joint_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from experiments.evaluate import markdown_table, run
+
+    result = run(trials=args.trials, seed=args.seed, seconds=args.seconds, init_s=args.init_seconds, poses=args.poses,
+                 out_dir=args.out, config=_robot(args), progress=not args.json and sys.stderr.isatty())
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print("Backbone RMSE (mm)\n" + markdown_table(result, "backbone_rmse_mm"))
+        print("Tip RMSE (mm)\n" + markdown_table(result, "tip_rmse_mm"))
+        print("written:", ", ".join(result.get("outputs", [])))
+    return 0
+
+
 def _print_summary(summary: dict, as_json: bool) -> None:
     if as_json:
         print(json.dumps(summary))
@@ -101,6 +115,17 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--robot", help="RobotConfig TOML file (geometry and sensors of the simulated rig)")
     t.add_argument("--json", action="store_true")
     t.set_defaults(func=_cmd_train_joint_model)
+
+    e = sub.add_parser("evaluate", help="the paper's Table I in simulation: scenarios x trials x observer variants")
+    e.add_argument("--trials", type=int, default=5)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seconds", type=float, default=20.0, help="scored length of each trial")
+    e.add_argument("--init-seconds", type=float, default=45.0, help="initialization window before each trial")
+    e.add_argument("--poses", type=int, default=6000, help="training-rig poses for the joint model")
+    e.add_argument("--out", default="runs/evaluate", help="folder for table.json and table.md")
+    e.add_argument("--robot", help="RobotConfig TOML file")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_cmd_evaluate)
 
     b = sub.add_parser("bench", help="run benchmarks (all, or those named)")
     b.add_argument("names", nargs="*")

@@ -57,7 +57,8 @@ class SimPlant:
     Parameters
     ----------
     config : the robot
-    seed : seeds the manufacturing spread and every noise source
+    seed : seeds every noise source and, unless ``robot_seed`` is given, the manufacturing spread
+    robot_seed : seeds the manufacturing spread alone (one physical robot across many trials)
     planar : constrain bending to the x-z plane (scenario 2d-*)
     obstacles : boxes in the world the robot may touch
     truth_rate_hz : ground-truth rate (motion capture: 100 Hz)
@@ -67,8 +68,9 @@ class SimPlant:
 
     def __init__(self, config: RobotConfig | None = None, *, seed: int = 0, planar: bool = False,
                  obstacles: tuple[Box, ...] = (), truth_rate_hz: float = 100.0, spool_rate_hz: float = 50.0,
-                 coil_field: FastCoilField | None = None) -> None:
+                 coil_field: FastCoilField | None = None, robot_seed: int | None = None) -> None:
         self.config = config or RobotConfig()
+        self.robot_seed = robot_seed
         for name, rate in (("truth_rate_hz", truth_rate_hz), ("spool_rate_hz", spool_rate_hz)):
             if not np.isfinite(rate) or rate <= 0:
                 raise ValueError(f"{name}: expected a positive rate in Hz, got {rate!r}")
@@ -88,6 +90,8 @@ class SimPlant:
             self.seed = seed
         cfg = self.config
         spread_seed, noise_seed = np.random.SeedSequence(self.seed).spawn(2)
+        if self.robot_seed is not None:
+            spread_seed = np.random.SeedSequence([self.robot_seed, 1])
         self.spread = sample_spread(cfg, np.random.default_rng(spread_seed))
         self.rng = np.random.default_rng(noise_seed)
         self.model, self.index = _model.compile_model(cfg, self.spread, planar=self.planar, obstacles=self.obstacles)
