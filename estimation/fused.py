@@ -33,6 +33,9 @@ from plants.measurements import AttitudeFrame, Record
 SIGMA_M_RAD = np.radians(4.0)
 SIGMA_B_RAD_PER_SQRT_S = 2e-3
 STALE_AFTER_S = 10.0
+#: the chain starts right (q^0 is captured hanging straight): a small initial error variance,
+#: so that the first fixes do not replace it outright
+P0_RAD2 = np.radians(0.5) ** 2
 
 
 class FusedObserver:
@@ -68,7 +71,7 @@ class FusedObserver:
         n = self.n_boards - 1
         self.chain = QuaternionObserver(self.n_boards, self.L)
         self.coil = CoilFieldExtractor(self.n_boards)
-        self.filters = SegmentFilterBank(n, self.sigma_b, self.sigma_m)
+        self.filters = SegmentFilterBank(n, self.sigma_b, self.sigma_m, p0=P0_RAD2)
         self.align = np.tile(np.eye(3), (self.n_boards, 1, 1))
         self._pairs: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(self.n_boards)]
         self._aligned = False

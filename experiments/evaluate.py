@@ -6,7 +6,8 @@ W_i); the joint model trained on the simulated rig; then each trial simulates
 ``init_s`` of its scenario (the initialization window, in which the fused and
 magnetic observers fit A_i) followed by the scored ``seconds``. Only the scored
 part is scored, so the alignment never sees it. Each trial's records go
-through every variant.
+through every variant. Writes table.json, table.md and figure.png (like the
+paper's Fig. 5: backbones and RMSE over time of each scenario's first trial).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from estimation.calibration import fit_ellipsoid
 from estimation.joint_data import JointDataset
 from estimation.observers import VARIANTS, make_observer
 from estimation.training import train_joint_model
-from experiments.metrics import score
+from experiments.metrics import align, score
 from plants.measurements import GroundTruth
 from plants.robot import RobotConfig
 from plants.sim import scenarios
@@ -61,6 +62,7 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
 
         bar = tqdm(total=len(scenarios.NAMES) * trials, unit="trial", desc="evaluate", leave=False)
     per: dict[str, dict[str, dict[str, list[float]]]] = {}
+    figure_trials: dict[str, dict] = {}
     try:
         for name in scenarios.NAMES:
             per[name] = {v: {"backbone_rmse_mm": [], "tip_rmse_mm": []} for v in VARIANTS}
@@ -74,6 +76,8 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
                     obs = make_observer(v, config, joint_model=model, iron=iron)
                     est = [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
                     s = score(est, truth)
+                    if k == 0:
+                        figure_trials.setdefault(name, {})[v] = align(est, truth)
                     per[name][v]["backbone_rmse_mm"].append(s.backbone_rmse_mm)
                     per[name][v]["tip_rmse_mm"].append(s.tip_rmse_mm)
                 if bar is not None:
@@ -96,5 +100,8 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         (out / "table.json").write_text(json.dumps(result, indent=1))
         (out / "table.md").write_text("## Backbone RMSE (mm)\n\n" + markdown_table(result, "backbone_rmse_mm")
                                       + "\n## Tip RMSE (mm)\n\n" + markdown_table(result, "tip_rmse_mm"))
-        result["outputs"] = [str(out / "table.json"), str(out / "table.md")]
+        from experiments.plots import plot_evaluation
+
+        png = plot_evaluation(out / "figure.png", figure_trials)
+        result["outputs"] = [str(out / "table.json"), str(out / "table.md"), str(png)]
     return result

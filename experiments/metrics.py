@@ -68,13 +68,26 @@ class Scores:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
 
 
-def score(estimates: list[Estimate], truth: list[GroundTruth], *,
-          offsets_s: np.ndarray = np.arange(-0.1, 0.1001, 0.005)) -> Scores:
-    """Backbone RMSE over all segment endpoints p_1..p_N and frames, tip RMSE (Euclidean), link angular RMSE.
+@dataclass(frozen=True)
+class Aligned:
+    """Estimates in the truth's frame after the one fitted heading and time offset."""
 
-    One time offset (grid) and one world heading (closed form) are fitted to
-    the joint directions first.
-    """
+    t_s: np.ndarray           # (T,) estimate stamps
+    backbone_W: np.ndarray    # (T, N + 1, 3) estimated points, rotated by the heading
+    directions_W: np.ndarray  # (T, N, 3)
+    truth_backbone_W: np.ndarray
+    truth_directions_W: np.ndarray
+    heading_rad: float
+    time_offset_s: float
+
+    def point_errors_m(self) -> np.ndarray:
+        """(T, N) distance of each segment endpoint p_1..p_N from the truth."""
+        return np.linalg.norm(self.backbone_W[:, 1:] - self.truth_backbone_W[:, 1:], axis=2)
+
+
+def align(estimates: list[Estimate], truth: list[GroundTruth], *,
+          offsets_s: np.ndarray = np.arange(-0.1, 0.1001, 0.005)) -> Aligned:
+    """Fit one time offset (grid) and one world heading (closed form) to the joint directions."""
     if not estimates:
         raise ValueError("metrics: expected estimates, got none")
     track = TruthTrack.of(truth)
@@ -94,14 +107,21 @@ def score(estimates: list[Estimate], truth: list[GroundTruth], *,
     _, dt, psi = best
     p_true, u_true = track.at(t + dt)
     R = Rotation.from_euler("z", psi)
-    p = R.apply(p_est.reshape(-1, 3)).reshape(p_est.shape)
-    u = R.apply(u_est.reshape(-1, 3)).reshape(u_est.shape)
-    d = np.linalg.norm(p[:, 1:] - p_true[:, 1:], axis=2)
+    return Aligned(t, R.apply(p_est.reshape(-1, 3)).reshape(p_est.shape), R.apply(u_est.reshape(-1, 3)).reshape(u_est.shape),
+                   p_true, u_true, psi, dt)
+
+
+def score(estimates: list[Estimate], truth: list[GroundTruth], *,
+          offsets_s: np.ndarray = np.arange(-0.1, 0.1001, 0.005)) -> Scores:
+    """Backbone RMSE over all segment endpoints p_1..p_N and frames, tip RMSE (Euclidean), link angular RMSE,
+    in the comparison frame of :func:`align`."""
+    a = align(estimates, truth, offsets_s=offsets_s)
+    d = a.point_errors_m()
     return Scores(
         backbone_rmse_mm=float(1e3 * np.sqrt(np.mean(d**2))),
         tip_rmse_mm=float(1e3 * np.sqrt(np.mean(d[:, -1] ** 2))),
-        link_angle_rmse_deg=float(np.degrees(np.sqrt(np.mean(angle_between(u, u_true) ** 2)))),
-        heading_deg=float(np.degrees(psi)),
-        time_offset_ms=1e3 * dt,
+        link_angle_rmse_deg=float(np.degrees(np.sqrt(np.mean(angle_between(a.directions_W, a.truth_directions_W) ** 2)))),
+        heading_deg=float(np.degrees(a.heading_rad)),
+        time_offset_ms=1e3 * a.time_offset_s,
         frames=len(estimates),
     )

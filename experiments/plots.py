@@ -47,3 +47,46 @@ def plot_run(path: str | Path, t_s: np.ndarray, tip_height_m: np.ndarray, tip_W:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_evaluation(path: str | Path, trials: dict) -> Path:
+    """Like the paper's Fig. 5: per scenario, backbones at three instants (top) and backbone RMSE over time (bottom).
+
+    ``trials``: scenario -> {variant: Aligned} for one trial each.
+    """
+    plt = _pyplot()
+    names = list(trials)
+    fig, ax = plt.subplots(2, len(names), figsize=(4.2 * len(names), 7.5), constrained_layout=True, squeeze=False)
+    styles = {"fused": ("tab:orange", "-"), "quaternion": ("tab:blue", "-"), "magnetic": ("k", "--"),
+              "accel-quat": ("tab:green", "-."), "accel": ("tab:red", ":")}
+    for c, name in enumerate(names):
+        variants = trials[name]
+        first = next(iter(variants.values()))
+        # the plane of the motion: z and the truth's dominant horizontal direction
+        xy = first.truth_backbone_W[:, -1, :2]
+        w, v = np.linalg.eigh(np.cov((xy - xy.mean(axis=0)).T) + 1e-12 * np.eye(2))
+        h = np.r_[v[:, -1], 0.0]
+        picks = np.linspace(0, len(first.t_s) - 1, 3).astype(int)
+        for k, i in enumerate(picks):
+            p = first.truth_backbone_W[i]
+            ax[0, c].plot(1e3 * (p @ h), 1e3 * p[:, 2], "-o", color="0.2", ms=2.5, lw=2.0 - 0.5 * k,
+                          label="truth" if k == 0 else None)
+            for vname, a in variants.items():
+                if vname.startswith("accel"):
+                    continue  # saturated: they would only fill the panel
+                col, ls = styles.get(vname, ("0.5", "-"))
+                q = a.backbone_W[i]
+                ax[0, c].plot(1e3 * (q @ h), 1e3 * q[:, 2], ls, color=col, lw=1.2, label=vname if k == 0 else None)
+        ax[0, c].set(title=name, xlabel="along the motion (mm)", ylabel="z (mm)", aspect="equal")
+        for vname, a in variants.items():
+            col, ls = styles.get(vname, ("0.5", "-"))
+            rmse = 1e3 * np.sqrt(np.mean(a.point_errors_m() ** 2, axis=1))
+            ax[1, c].semilogy(a.t_s, np.maximum(rmse, 1e-2), ls, color=col, label=vname)
+            ax[1, c].annotate(f"{rmse[-1]:.1f}", (a.t_s[-1], max(rmse[-1], 1e-2)), fontsize=7, color=col)
+        ax[1, c].set(xlabel="time (s)", ylabel="backbone RMSE (mm)")
+    ax[0, 0].legend(fontsize=7)
+    ax[1, 0].legend(fontsize=7)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -37,15 +37,16 @@ def test_fused_tracks_like_the_chain_in_a_short_trial_and_applies_fixes(config, 
     chain = QuaternionObserver(config.n_boards, config.pivot_spacing_m)
     est_q = [e for r in records if (e := chain.update(r)) is not None]
     s_f, s_q = score(est, truth), score(est_q, truth)
-    # the paper: "magnetic corrections offered little benefit during 13-30 s trials"; here the fixes'
-    # few-degree noise even costs a little (measured 2.2 vs 1.5 mm): the filter is not tuned yet
-    assert s_f.backbone_rmse_mm < 2.0 * s_q.backbone_rmse_mm and s_f.backbone_rmse_mm < 5.0
+    # the paper: "magnetic corrections offered little benefit during 13-30 s trials" (here about none)
+    assert s_f.backbone_rmse_mm < 1.1 * s_q.backbone_rmse_mm and s_f.backbone_rmse_mm < 5.0
     last = est[-1]
     period = config.n_modules * config.bus.pair_period_s
     assert np.all(last.mag_fix_age_s < 2 * period)              # every joint corrected since the window ended
     assert not np.any(last.health & Health.NO_MAGNETIC_FIX)
     assert np.all(np.isinf(est[10].mag_fix_age_s))              # none inside the initialization window
-    assert np.all(np.linalg.eigvalsh(last.covariance) < fused.filters.p0)  # fixes shrank P
+    # fixes kept P below the random walk alone (p0 + sigma_b^2 t)
+    walk = fused.filters.p0 + fused.sigma_b**2 * (last.t_s - est[0].t_s)
+    assert np.all(np.linalg.eigvalsh(last.covariance) < 0.95 * walk)
 
 
 def test_fused_needs_matching_calibration(config, minute):

@@ -24,3 +24,4 @@ def test_evaluate_writes_a_table_of_every_variant_and_scenario(tmp_path):
     assert min(pooled["accel"]["backbone_rmse_mm"][0], pooled["accel-quat"]["backbone_rmse_mm"][0]) > 50.0
     assert (tmp_path / "table.md").read_text().count("| fused |") == 2
     assert json.loads((tmp_path / "table.json").read_text())["pooled"] == pooled
+    assert (tmp_path / "figure.png").stat().st_size > 10_000
