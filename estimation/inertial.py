@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from estimation.chain import E_AXIS, tip_height_m
 from estimation.estimate import Estimate, Health
-from estimation.quaternion import check_quaternions
+from estimation.inputs import check_frame, check_quaternions
 from plants.measurements import AttitudeFrame, Record
 
 GRAVITY_M_S2 = 9.81
@@ -55,11 +55,7 @@ class InertialObserver:
     def update(self, record: Record) -> Estimate | None:
         if not isinstance(record, AttitudeFrame):
             return None
-        if record.t_s < self._last_t:
-            raise ValueError(f"observer: expected non-decreasing stamps, got {record.t_s} after {self._last_t}")
-        self._last_t = record.t_s
-        if record.n_boards != self.n_boards:
-            raise ValueError(f"observer: expected {self.n_boards} boards in a frame, got {record.n_boards}")
+        self._last_t = check_frame(record, self.n_boards, self._last_t)
         good = check_quaternions(record.quat_xyzw) & np.all(np.isfinite(record.accel_S), axis=1)
         if self.a0 is None:
             if self._t0 is None:

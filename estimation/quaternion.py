@@ -10,14 +10,9 @@ import numpy as np
 
 from estimation.chain import backbone_points, mean_rotation, relative_rotations, tip_height_m
 from estimation.fast_chain import directions_from_quaternions
+from estimation.inputs import check_frame, check_quaternions
 from estimation.estimate import Estimate, Health
 from plants.measurements import AttitudeFrame, Record
-
-
-def check_quaternions(q_xyzw: np.ndarray) -> np.ndarray:
-    """(n,) True where a reported quaternion is usable (finite, norm within 10 % of 1)."""
-    norm = np.linalg.norm(q_xyzw, axis=1)
-    return np.all(np.isfinite(q_xyzw), axis=1) & (np.abs(norm - 1.0) < 0.1)
 
 
 class QuaternionObserver:
@@ -60,11 +55,7 @@ class QuaternionObserver:
         """Take one record; return an Estimate for an attitude frame once q^0 is known."""
         if not isinstance(record, AttitudeFrame):
             return None
-        if record.t_s < self._last_t:
-            raise ValueError(f"observer: expected non-decreasing stamps, got {record.t_s} after {self._last_t}")
-        self._last_t = record.t_s
-        if record.n_boards != self.n_boards:
-            raise ValueError(f"observer: expected {self.n_boards} boards in a frame, got {record.n_boards}")
+        self._last_t = check_frame(record, self.n_boards, self._last_t)
         q = np.array(record.quat_xyzw, dtype=float)
         good = check_quaternions(q)
         if self._last_good is None:
