@@ -60,11 +60,6 @@ def trace_vertices_C(coil: CoilConfig) -> list[np.ndarray]:
     return [top, bottom]
 
 
-def trace_length_m(coil: CoilConfig) -> float:
-    """Total copper length of both layers."""
-    return float(sum(np.linalg.norm(np.diff(v, axis=0), axis=1).sum() for v in trace_vertices_C(coil)))
-
-
 def reference_field_C(points_C: np.ndarray, coil: CoilConfig) -> np.ndarray:
     """Biot-Savart field of the coil at 1 A (magpylib), (n, 3) points -> (n, 3) T."""
     import magpylib as magpy
