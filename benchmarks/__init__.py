@@ -17,6 +17,7 @@ REGISTRY: dict[str, tuple[str, str]] = {
     "coil_field_evals_per_s": ("benchmarks.coil", "coil_field"),
     "quaternion_update_us": ("benchmarks.observer", "quaternion_update"),
     "observer_update_us": ("benchmarks.observer", "fused_update"),
+    "replay_frames_per_s": ("benchmarks.replay", "replay_frames"),
 }
 
 

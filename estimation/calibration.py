@@ -9,9 +9,16 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from plants.files import require_file
+
+#: version of the saved robot calibration (docs/calibration.md)
+CALIBRATION_FORMAT_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -58,38 +65,150 @@ def fit_ellipsoid(m_T: np.ndarray, field_T: float) -> IronCalibration:
     return IronCalibration(W, h * scale, float(np.sqrt(np.mean(r**2))))
 
 
-def fit_alignment(model, dB_S: np.ndarray, target: np.ndarray, *, W: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """A_i: the rotation applied to W dB before f that best matches M_e f(A W dB) to the targets.
+def about_z(psi_rad) -> "Rotation":
+    """Rz(psi): the heading rotation(s) about world z (a Game Rotation Vector's heading origin)."""
+    from scipy.spatial.transform import Rotation
 
-    The targets are R_{i-1}^T u_i^q over the initialization window (the child's
-    quaternion direction seen in the parent's frame). Stationary data fix the
-    tilt part; bending about different axes fixes the part about the axis.
+    psi = np.asarray(psi_rad, dtype=float)
+    return Rotation.from_rotvec(psi[..., None] * np.array([0.0, 0.0, 1.0]))
+
+
+def parent_frame_targets(Q_parent: np.ndarray, u_q: np.ndarray, dpsi_rad: float = 0.0) -> np.ndarray:
+    """The child's direction in the parent board's own frame, (k, 3): Q_{i-1}^T Rz(-dpsi) u_i^q.
+
+    A board whose heading origin is psi reports Q = Rz(psi) Q_true, and its
+    u^q = R(q) R(q^0)^T e is Rz(psi) u_true. The child's true direction in the
+    parent's frame, Q_true,{i-1}^T u_true,i, is then Q_{i-1}^T Rz(psi_{i-1} - psi_i) u_i^q:
+    only the difference dpsi = psi_i - psi_{i-1} of the two origins enters.
+    """
+    v = about_z(-dpsi_rad).apply(np.asarray(u_q, dtype=float))
+    return np.einsum("kji,kj->ki", np.asarray(Q_parent, dtype=float), v)   # Q^T v per pair
+
+
+def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, *, W: np.ndarray | None = None,
+                  A: np.ndarray | None = None, fit_heading: bool = False,
+                  prior_A_rad: float = np.radians(5.0)) -> tuple[np.ndarray, float, float]:
+    """A_i and/or the heading-origin offset psi_i - psi_{i-1} from one joint's initialization-window pulses.
+
+    Minimizes the angle between M_e f(A W dB) and the child's direction in the
+    parent board's frame, Q_{i-1}^T Rz(-dpsi) u_i^q (:func:`parent_frame_targets`);
+    stationary data fix the tilt part of A, bending the part about the axis.
+    A is taken between board frames, not against the straight reference, so it
+    is a property of the robot that survives power cycles (the paper's target
+    R_{i-1}^T u^q = R(q^0) Q^T u^q also carries the session's heading in R(q^0)).
+
+    * ``A`` None, ``fit_heading`` False: A alone, both boards sharing one heading origin (the paper).
+    * ``A`` given, ``fit_heading`` True: the offset alone (a saved A_i; boards powered at other times).
+      Observable whenever the child is tilted: the offset turns u_i^q about world z.
+    * ``A`` None, ``fit_heading`` True: both. About a vertical parent (the base) a turn of
+      the receiver about its axis and a heading offset move the fix alike; the
+      prior |A| ~ ``prior_A_rad`` (mounting errors are small) gives that part to the offset.
 
     Parameters
     ----------
     model : a JointModel
     dB_S : (k, 3) coil fields of the window's pulses (raw receiver frame)
-    target : (k, 3) unit target directions
+    Q_parent : (k, 3, 3) the parent board's attitude R(q_{i-1}) at each pulse
+    u_q : (k, 3) the child's quaternion direction at each pulse
     W : the receiver's iron correction (identity if None)
 
     Returns
     -------
-    A (3, 3) and the RMS angle after the fit, rad.
+    A (3, 3), dpsi = psi_i - psi_{i-1} (rad) and the RMS angle after the fit (rad).
     """
     from scipy.optimize import least_squares
     from scipy.spatial.transform import Rotation
 
     x = np.asarray(dB_S, dtype=float) @ (np.eye(3) if W is None else W).T
-    t = np.asarray(target, dtype=float)
-    if len(x) < 3 or x.shape != t.shape:
-        raise ValueError(f"alignment: expected at least 3 matching (field, target) pairs, got {x.shape} and {t.shape}")
+    Q_parent, u_q = np.asarray(Q_parent, dtype=float), np.asarray(u_q, dtype=float)
+    if len(x) < 3 or x.shape != u_q.shape or Q_parent.shape != (len(x), 3, 3):
+        raise ValueError(f"alignment: expected at least 3 matching pulses (fields (k, 3), parent attitudes (k, 3, 3), "
+                         f"directions (k, 3)), got {x.shape}, {Q_parent.shape} and {u_q.shape}")
+    fit_A = A is None
+    if not fit_A and not fit_heading:
+        raise ValueError("alignment: nothing to fit (A given and fit_heading False)")
+    # the prior weighs |A| against the angular residuals (a few degrees each)
+    prior_weight = np.radians(3.0) / prior_A_rad
 
-    def residual(rv: np.ndarray) -> np.ndarray:
-        v = model.child_direction(Rotation.from_rotvec(rv).apply(x))
-        return np.linalg.norm(np.cross(v, t), axis=1)  # sin of the angle: smooth near zero
+    def unpack(p: np.ndarray) -> tuple[np.ndarray, float]:
+        return (Rotation.from_rotvec(p[:3]).as_matrix() if fit_A else A), (p[-1] if fit_heading else 0.0)
 
-    sol = least_squares(residual, np.zeros(3), method="lm")
-    A = Rotation.from_rotvec(sol.x).as_matrix()
-    v = model.child_direction(x @ A.T)
-    ang = np.arctan2(np.linalg.norm(np.cross(v, t), axis=1), np.sum(v * t, axis=1))
-    return A, float(np.sqrt(np.mean(ang**2)))
+    def sin_cos(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        A_p, dpsi = unpack(p)
+        v = model.child_direction(x @ A_p.T)
+        t = parent_frame_targets(Q_parent, u_q, dpsi)
+        return np.linalg.norm(np.cross(v, t), axis=1), np.sum(v * t, axis=1)
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        s, c = sin_cos(p)
+        r = np.where(c > 0, s, 2.0 - s)  # sin of the angle, monotone past 90 deg
+        return np.concatenate([r, prior_weight * p[:3]]) if fit_A and fit_heading else r
+
+    starts = [np.zeros(3 * fit_A)]
+    if fit_heading:  # the offset is arbitrary: start from every 45 deg, keep the best
+        starts = [np.concatenate([starts[0], [d]]) for d in np.radians(np.arange(-180, 180, 45))]
+    best = min((least_squares(residual, p0, method="lm") for p0 in starts), key=lambda sol: sol.cost)
+    A_fit, dpsi = unpack(best.x)
+    s, c = sin_cos(best.x)
+    return A_fit, float(np.angle(np.exp(1j * dpsi))), float(np.sqrt(np.mean(np.arctan2(s, c) ** 2)))
+
+
+def alignment_rms(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, A: np.ndarray, *,
+                  W: np.ndarray | None = None, dpsi_rad: float = 0.0) -> float:
+    """RMS angle (rad) between M_e f(A W dB) and the parent-frame targets, for a given A and heading offset."""
+    x = np.asarray(dB_S, dtype=float) @ (np.eye(3) if W is None else W).T
+    v = model.child_direction(x @ np.asarray(A).T)
+    t = parent_frame_targets(Q_parent, u_q, dpsi_rad)
+    return float(np.sqrt(np.mean(np.arctan2(np.linalg.norm(np.cross(v, t), axis=1), np.sum(v * t, axis=1)) ** 2)))
+
+
+@dataclass(frozen=True)
+class RobotCalibration:
+    """One robot's saved calibration (docs/calibration.md): per board W_i, the hard-iron offset and A_i.
+
+    ``alignment`` (n_boards, 3, 3) is A_i between board frames (:func:`fit_alignment`), so it holds
+    across power cycles; the heading origins and q^0 are per session and are not saved.
+    """
+
+    iron_W: np.ndarray          # (n_boards, 3, 3)
+    hard_iron_T: np.ndarray     # (n_boards, 3)
+    alignment: np.ndarray       # (n_boards, 3, 3)
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.iron_W)
+        for name, arr, shape in (("iron_W", self.iron_W, (n, 3, 3)), ("hard_iron_T", self.hard_iron_T, (n, 3)),
+                                 ("alignment", self.alignment, (n, 3, 3))):
+            a = np.asarray(arr)
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"calibration: expected finite {name} of shape {shape}, got {a.shape}")
+
+    @property
+    def n_boards(self) -> int:
+        return len(self.iron_W)
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"format_version": CALIBRATION_FORMAT_VERSION, **self.metadata}
+        np.savez(path, iron_W=self.iron_W, hard_iron_T=self.hard_iron_T, alignment=self.alignment,
+                 metadata=np.array(json.dumps(meta)))
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, n_boards: int | None = None) -> "RobotCalibration":
+        """Read a saved calibration; with ``n_boards`` also check that it is for a robot of that size."""
+        path = require_file(path, "calibration", "an .npz file written by RobotCalibration.save")
+        with np.load(path, allow_pickle=False) as z:
+            missing = {"iron_W", "hard_iron_T", "alignment", "metadata"} - set(z.files)
+            if missing:
+                raise ValueError(f"calibration: expected arrays iron_W, hard_iron_T, alignment, metadata in {path}, "
+                                 f"missing {', '.join(sorted(missing))}")
+            meta = json.loads(str(z["metadata"]))
+            if meta.get("format_version") != CALIBRATION_FORMAT_VERSION:
+                raise ValueError(f"calibration: expected format version {CALIBRATION_FORMAT_VERSION}, "
+                                 f"got {meta.get('format_version')!r}")
+            cal = cls(z["iron_W"], z["hard_iron_T"], z["alignment"], meta)
+        if n_boards is not None and cal.n_boards != n_boards:
+            raise ValueError(f"calibration: expected {n_boards} boards for this robot, got {cal.n_boards} in {path}")
+        return cal

@@ -2,16 +2,24 @@
 
 Per attitude frame: u_i^q from the quaternion chain, P_i grown and
 u_hat_i = exp([b_i]x) u_i^q (eq:eskf-state), then eq:backbone and eq:height.
-Per coil pulse read by board i: u_i^m = R_{i-1} M_e f(A_i W_i dB_i)
-(eq:directions) and one eq:eskf-update. The parent's rotation R_{i-1} is
-taken at the pulse from its quaternion (``parent="quaternion"``, the paper's
-choice and the default) or from its fused estimate exp([b_{i-1}]x) R_{i-1}
-(``parent="fused"``, so that corrections chain down from the fixed base). On
-a 120 s simulated 3d-curl the paper's choice scored 2.9 mm backbone RMSE and
-the chained one 8.2 mm (A_i is fitted against the unfused parent, so the
-chained parent's later corrections leak into its children).
-During the initialization window (``init_s``) pulses only collect pairs
-(dB_i, R_{i-1}^T u_i^q); at its end A_i is fitted per receiver.
+Per coil pulse read by board i: u_i^m = Q_{i-1} M_e f(A_i W_i dB_i)
+(eq:directions, with the parent's reported attitude Q_{i-1} = R(q_{i-1}) and
+A_i between board frames, docs/calibration.md) and one eq:eskf-update. The
+parent's attitude is taken at the pulse from its quaternion
+(``parent="quaternion"``, the paper's choice and the default) or times its
+fused correction exp([b_{i-1}]x) (``parent="fused"``, so that corrections
+chain down from the fixed base). On simulated 80 s curls both scored the
+same (3d: 3.0 / 3.0 mm backbone RMSE, 2d: 2.2 / 2.2 mm, boards powered apart
+2.3 / 2.3 mm), so the paper's stays the default.
+
+During the initialization window (``init_s``) pulses only collect
+(dB_i, Q_{i-1}, u_i^q); at its end the calibration is fitted joint by joint
+from the base (:func:`estimation.calibration.fit_alignment`): A_i unless a
+saved one is given (``alignment=``), and the boards' heading origins psi_i
+as ``headings`` says ("shared": all equal, the paper; "fit": one per board;
+"auto", the default: per board only if one shared origin explains the
+window clearly worse). After the window u_i^q and Q_i are taken with their
+origins removed: Rz(-psi_i) u_i^q and Rz(-psi_i) Q_i.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.calibration import fit_alignment
+from estimation.calibration import about_z, alignment_rms, fit_alignment
 from estimation.chain import backbone_points, tip_height_m
 from estimation.coil_field import CoilFieldExtractor, CoilPulse
 from estimation.eskf import SegmentFilterBank
@@ -33,6 +41,11 @@ from plants.measurements import AttitudeFrame, Record
 SIGMA_M_RAD = np.radians(4.0)
 SIGMA_B_RAD_PER_SQRT_S = 2e-3
 STALE_AFTER_S = 10.0
+#: headings="auto": per-board origins are chosen when one shared origin fits the window's pulses worse
+#: than this ratio times (plus the margin) the per-board fit's median RMS angle. Measured on simulated
+#: windows: shared origins give ratios 0.9-1.3, boards powered apart 2-20.
+AUTO_RMS_RATIO = 1.5
+AUTO_RMS_MARGIN_RAD = np.radians(0.5)
 #: the chain starts right (q^0 is captured hanging straight): a small initial error variance,
 #: so that the first fixes do not replace it outright
 P0_RAD2 = np.radians(0.5) ** 2
@@ -47,14 +60,20 @@ class FusedObserver:
     model : the joint direction model f
     iron : per-board W_i (n_boards, 3, 3); identity when not given
     parent : "fused" or "quaternion", where R_{i-1} comes from
-    init_s : the initialization window for A_i
+    init_s : the initialization window
+    alignment : per-board A_i (n_boards, 3, 3) from a saved calibration; fitted in the window when not given
+    headings : "shared" (one origin for all boards, the paper), "fit" (one per board, estimated in the
+        window) or "auto" (both fitted; per board only if one shared origin explains the window's
+        pulses clearly worse; ``headings_found`` says which)
     """
 
     def __init__(self, n_boards: int, pivot_spacing_m: float, model: JointModel, *, iron: np.ndarray | None = None,
                  parent: str = "quaternion", init_s: float = 45.0, sigma_b: float = SIGMA_B_RAD_PER_SQRT_S,
-                 sigma_m: float = SIGMA_M_RAD) -> None:
+                 sigma_m: float = SIGMA_M_RAD, alignment: np.ndarray | None = None, headings: str = "auto") -> None:
         if parent not in ("fused", "quaternion"):
             raise ValueError(f"fused observer: expected parent 'fused' or 'quaternion', got {parent!r}")
+        if headings not in ("auto", "fit", "shared"):
+            raise ValueError(f"fused observer: expected headings 'auto', 'fit' or 'shared', got {headings!r}")
         self.name = "fused"
         self.n_boards = n_boards
         self.L = pivot_spacing_m
@@ -63,6 +82,11 @@ class FusedObserver:
         if self.iron.shape != (n_boards, 3, 3):
             raise ValueError(f"fused observer: expected iron corrections of shape {(n_boards, 3, 3)}, got {self.iron.shape}")
         self.parent = parent
+        self.headings = headings
+        self.saved_alignment = None if alignment is None else np.asarray(alignment, dtype=float)
+        if self.saved_alignment is not None and self.saved_alignment.shape != (n_boards, 3, 3):
+            raise ValueError(f"fused observer: expected alignments of shape {(n_boards, 3, 3)}, "
+                             f"got {self.saved_alignment.shape}")
         self.init_s = init_s
         self.sigma_b, self.sigma_m = sigma_b, sigma_m
         self.reset()
@@ -72,9 +96,14 @@ class FusedObserver:
         self.chain = QuaternionObserver(self.n_boards, self.L)
         self.coil = CoilFieldExtractor(self.n_boards)
         self.filters = SegmentFilterBank(n, self.sigma_b, self.sigma_m, p0=P0_RAD2)
-        self.align = np.tile(np.eye(3), (self.n_boards, 1, 1))
-        self._pairs: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in range(self.n_boards)]
-        self._aligned = False
+        saved = self.saved_alignment
+        self.align = np.tile(np.eye(3), (self.n_boards, 1, 1)) if saved is None else saved.copy()
+        self.heading = np.zeros(self.n_boards)  # psi_i relative to the base, rad
+        self.headings_found: str | None = None
+        self.alignment_rms_rad = np.full(self.n_boards, np.nan)
+        self._pairs: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [[] for _ in range(self.n_boards)]
+        # a saved alignment with shared headings leaves nothing to fit
+        self._aligned = saved is not None and self.headings == "shared"
         self._t_start: float | None = None
         self._t_last: float | None = None
         self._u_q: np.ndarray | None = None
@@ -83,8 +112,9 @@ class FusedObserver:
 
     # --- magnetic fixes ---------------------------------------------------
     def _parent_rotation(self, i: int) -> Rotation:
-        """R_{i-1} for joint i (1-based), from the quaternion or the parent's fused estimate."""
-        R = self.chain.last_rotations[i - 1]
+        """The parent board's attitude for joint i (1-based), heading origin removed: Rz(-psi_{i-1}) R(q_{i-1}),
+        times the parent's fused correction with ``parent="fused"``."""
+        R = about_z(-self.heading[i - 1]) * Rotation.from_quat(self.chain.last_quaternions[i - 1])
         if self.parent == "fused" and i >= 2:
             R = Rotation.from_rotvec(self.filters.b[i - 2]) * R
         return R
@@ -100,7 +130,7 @@ class FusedObserver:
         u_q = self._u_q[i - 1]
         R_par = self._parent_rotation(i)
         if not self._aligned:
-            self._pairs[i].append((pulse.dB_S, R_par.inv().apply(u_q)))
+            self._pairs[i].append((pulse.dB_S, R_par.as_matrix(), u_q))  # headings not yet removed: raw
             return
         v = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
         u_m = R_par.apply(v)
@@ -108,13 +138,39 @@ class FusedObserver:
         self._fix_t[i - 1] = pulse.t_s
 
     def _fit_alignments(self) -> None:
+        """The window's calibration, joint by joint from the base (see the module docstring)."""
+        if self.headings == "auto":
+            shared = self._fit_chain(fit_heading=False)
+            apart = self._fit_chain(fit_heading=True)
+            rms_shared, rms_apart = (np.nanmedian(f[2][1:]) if np.any(np.isfinite(f[2][1:])) else 0.0
+                                     for f in (shared, apart))
+            # one origin explains the pulses as well as one per board: the boards share it
+            chosen = shared if rms_shared <= AUTO_RMS_RATIO * rms_apart + AUTO_RMS_MARGIN_RAD else apart
+            self.headings_found = "shared" if chosen is shared else "apart"
+        else:
+            chosen = self._fit_chain(fit_heading=self.headings != "shared")
+            self.headings_found = "shared" if self.headings == "shared" else "apart"
+        self.align, self.heading, self.alignment_rms_rad = chosen
+        self._pairs = [[] for _ in range(self.n_boards)]
+        self._aligned = True
+
+    def _fit_chain(self, fit_heading: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A_i, psi_i and the fit's RMS angle of every board from the window's pulses."""
+        align, heading, rms = self.align.copy(), np.zeros(self.n_boards), np.full(self.n_boards, np.nan)
         for i in range(1, self.n_boards):
             pairs = self._pairs[i]
-            if len(pairs) >= 3:
-                dB = np.array([p[0] for p in pairs])
-                target = np.array([p[1] for p in pairs])
-                self.align[i], _ = fit_alignment(self.model, dB, target, W=self.iron[i])
-        self._aligned = True
+            if len(pairs) < 3:
+                heading[i] = heading[i - 1]  # no data: assume the parent's origin
+                continue
+            dB, R_par, u_q = (np.array([p[k] for p in pairs]) for k in range(3))
+            saved = None if self.saved_alignment is None else self.saved_alignment[i]
+            if saved is not None and not fit_heading:  # nothing to fit: how well the saved A explains the window
+                align[i], dpsi, rms[i] = saved, 0.0, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i])
+            else:
+                align[i], dpsi, rms[i] = fit_alignment(self.model, dB, R_par, u_q, W=self.iron[i], A=saved,
+                                                       fit_heading=fit_heading)
+            heading[i] = heading[i - 1] + dpsi
+        return align, heading, rms
 
     # --- the observer protocol -------------------------------------------
     def update(self, record: Record) -> Estimate | None:
@@ -128,15 +184,22 @@ class FusedObserver:
             return None
         if self._t_start is None:
             self._t_start = record.t_s
-        self._u_q = np.array(chain.directions_W)  # writable: scipy refuses read-only buffers
         if not self._aligned and record.t_s - self._t_start >= self.init_s:
             self._fit_alignments()
+        self._u_q = np.array(chain.directions_W)  # writable: scipy refuses read-only buffers
+        if self._aligned and np.any(self.heading):
+            self._u_q = self._remove_headings(self._u_q)
         dt = 0.0 if self._t_last is None else record.t_s - self._t_last
         self._t_last = record.t_s
         u, cov = self._directions(dt)
         age = record.t_s - self._fix_t
         health = self._health(chain.health & ~int(Health.NO_MAGNETIC_FIX), age)
         return Estimate(record.t_s, backbone_points(u, self.L), u, tip_height_m(u, self.L), health, cov, age)
+
+    def _remove_headings(self, u: np.ndarray) -> np.ndarray:
+        """Rz(-psi_i) u_i for every joint (N, 3)."""
+        c, s = np.cos(self.heading[1:]), np.sin(self.heading[1:])
+        return np.column_stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1], u[:, 2]])
 
     def _directions(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """This frame's joint directions (N, 3) and their covariance (N, 3, 3): eq:eskf-state."""

@@ -7,9 +7,11 @@ with joint accelerations below residual accelerometer bias". Our reading:
 * ``accel-quat``: each board's specific force is turned into the world (its
   Game Rotation Vector, relative to the straight reference) and gravity is
   removed; the result is integrated twice from rest into a displacement of
-  the board, and the chain is rebuilt under the fixed pivot spacing:
-  p_i = p_{i-1} + L (x_i - p_{i-1}) / |x_i - p_{i-1}|, with x_i the straight
-  pivot position plus board i's displacement.
+  the board, and the chain is rebuilt under the robot's constraints: the fixed
+  pivot spacing, p_i = p_{i-1} + L u_i with u_i along x_i - p_{i-1} (x_i the
+  straight pivot position plus board i's displacement), and each joint within
+  its bend limit of its parent (u_i clipped to the cone of half-angle
+  ``bend_limit_rad`` about u_{i-1}). Saturated, it curls to the stops.
 * ``accel``: no attitude at all: the specific force minus its straight-hanging
   mean is integrated twice in the board's own frame taken as fixed, and the
   points are x_i themselves, only kept within the chain's reach
@@ -35,11 +37,13 @@ GRAVITY_M_S2 = 9.81
 class InertialObserver:
     """See the module docstring; ``constrained`` selects accel-quat (True) or accel (False)."""
 
-    def __init__(self, n_boards: int, pivot_spacing_m: float, *, constrained: bool, capture_s: float = 0.5) -> None:
+    def __init__(self, n_boards: int, pivot_spacing_m: float, *, constrained: bool, capture_s: float = 0.5,
+                 bend_limit_rad: float = np.radians(30.0)) -> None:
         if n_boards < 2:
             raise ValueError(f"observer: expected at least 2 boards (a base and one module), got {n_boards}")
         self.name = "accel-quat" if constrained else "accel"
         self.n_boards, self.L, self.constrained, self.capture_s = n_boards, pivot_spacing_m, constrained, capture_s
+        self.bend_limit_rad = bend_limit_rad
         self.reset()
 
     def reset(self) -> None:
@@ -82,10 +86,11 @@ class InertialObserver:
         x = straight[1:] + self.disp[1:]
         p = np.zeros((n + 1, 3))
         if self.constrained:
+            u_parent = E_AXIS
             for i in range(1, n + 1):
-                d = x[i - 1] - p[i - 1]
-                norm = np.linalg.norm(d)
-                p[i] = p[i - 1] + self.L * (d / norm if norm > 1e-12 else E_AXIS)
+                u_i = _within_cone(x[i - 1] - p[i - 1], u_parent, self.bend_limit_rad)
+                p[i] = p[i - 1] + self.L * u_i
+                u_parent = u_i
         else:
             reach = self.L * np.arange(1, n + 1)
             r = np.linalg.norm(x, axis=1)
@@ -96,3 +101,17 @@ class InertialObserver:
         health = np.full(n, int(Health.NO_MAGNETIC_FIX), dtype=np.int64)
         health[~good[1:]] |= int(Health.BAD_QUATERNION)
         return Estimate(record.t_s, p, u, tip_height_m(u, self.L), health, np.zeros((n, 3, 3)), np.full(n, np.inf))
+
+
+def _within_cone(d: np.ndarray, axis: np.ndarray, half_angle_rad: float) -> np.ndarray:
+    """The unit direction of d, turned toward the unit ``axis`` until within ``half_angle_rad`` of it."""
+    norm = np.linalg.norm(d)
+    if norm < 1e-12:
+        return axis
+    u = d / norm
+    if np.dot(u, axis) >= np.cos(half_angle_rad):
+        return u
+    side = u - np.dot(u, axis) * axis
+    s = np.linalg.norm(side)
+    side = side / s if s > 1e-12 else np.cross(axis, [1.0, 0.0, 0.0]) / max(np.linalg.norm(np.cross(axis, [1.0, 0.0, 0.0])), 1e-12)
+    return np.cos(half_angle_rad) * axis + np.sin(half_angle_rad) * side

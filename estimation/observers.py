@@ -23,8 +23,12 @@ class Observer(Protocol):
 VARIANTS = ("fused", "quaternion", "magnetic", "accel-quat", "accel")
 
 
-def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None) -> Observer:
-    """The observer variant ``name`` for this robot (``fused`` needs a ``JointModel``; ``iron``: per-board W)."""
+def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None, calibration=None) -> Observer:
+    """The observer variant ``name`` for this robot.
+
+    ``fused`` and ``magnetic`` need a ``JointModel``; ``iron`` is per-board W, or ``calibration`` a
+    saved :class:`estimation.calibration.RobotCalibration` (its W_i and A_i; A_i is then not refitted).
+    """
     if name not in VARIANTS:
         raise ValueError(f"observer: expected one of {', '.join(VARIANTS)}, got {name!r}")
     if name == "quaternion":
@@ -34,7 +38,8 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
     if name in ("accel-quat", "accel"):
         from estimation.inertial import InertialObserver
 
-        return InertialObserver(config.n_boards, config.pivot_spacing_m, constrained=name == "accel-quat")
+        return InertialObserver(config.n_boards, config.pivot_spacing_m, constrained=name == "accel-quat",
+                                bend_limit_rad=config.bend_limit_rad)
     if name in ("fused", "magnetic"):
         if joint_model is None:
             raise ValueError(f"observer {name!r}: expected a joint model (tdcr train-joint-model; --joint-model PATH), got none")
@@ -42,5 +47,11 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
         from estimation.magnetic import MagneticObserver
 
         cls = FusedObserver if name == "fused" else MagneticObserver
+        if calibration is not None:
+            if calibration.n_boards != config.n_boards:
+                raise ValueError(f"observer {name!r}: expected a calibration for {config.n_boards} boards, "
+                                 f"got one for {calibration.n_boards}")
+            return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=calibration.iron_W,
+                       alignment=calibration.alignment)
         return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron)
     raise AssertionError(f"observer {name!r}: listed in VARIANTS but not built")  # pragma: no cover

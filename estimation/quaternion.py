@@ -51,6 +51,11 @@ class QuaternionObserver:
         """R_i = R(q_i) R(q_i^0)^T of every board at the latest frame (scipy Rotation), or None."""
         return None if self._last_q is None else relative_rotations(self._last_q, self.q0)
 
+    @property
+    def last_quaternions(self):
+        """R(q_i) of every board at the latest frame, unit xyzw (n_boards, 4), or None."""
+        return self._last_q
+
     def update(self, record: Record) -> Estimate | None:
         """Take one record; return an Estimate for an attitude frame once q^0 is known."""
         if not isinstance(record, AttitudeFrame):

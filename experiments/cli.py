@@ -31,7 +31,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from experiments.replay import run
 
-    _print_summary(run(recording=args.recording, observer=args.observer, joint_model=args.joint_model), args.json)
+    _print_summary(run(recording=args.recording, observer=args.observer, joint_model=args.joint_model,
+                       calibration=args.calibration), args.json)
     return 0
 
 
@@ -101,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("recording")
     r.add_argument("--observer", default="quaternion", choices=VARIANTS)
     r.add_argument("--joint-model", help="joint model artifact (.npz) for the fused observer")
+    r.add_argument("--calibration", help="saved robot calibration (.npz, docs/calibration.md): W_i and A_i")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.set_defaults(func=_cmd_replay)
 

@@ -13,11 +13,13 @@ from plants.measurements import GroundTruth
 from plants.robot import RobotConfig
 
 
-def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str | Path | None = None) -> dict:
+def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str | Path | None = None,
+        calibration: str | Path | None = None) -> dict:
     """Feed every record of ``recording`` to ``observer``; return a summary and, with truth, the scores.
 
-    ``joint_model`` is the artifact the ``fused`` variant needs. No iron
-    calibration travels with a recording yet: W_i is the identity.
+    ``joint_model`` is the artifact the ``fused`` variant needs; ``calibration`` a saved
+    robot calibration (W_i, A_i). Without one W_i is the identity and A_i is fitted in
+    the recording's first 45 s.
     """
     rec = read_recording(recording)
     toml = rec.metadata.get("robot_toml")
@@ -27,7 +29,12 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
         from estimation.joint_model import JointModel
 
         model = JointModel.load(joint_model)
-    obs = make_observer(observer, config, joint_model=model)
+    cal = None
+    if calibration is not None:
+        from estimation.calibration import RobotCalibration
+
+        cal = RobotCalibration.load(calibration, config.n_boards)
+    obs = make_observer(observer, config, joint_model=model, calibration=cal)
     estimates = [e for r in rec.records if (e := obs.update(r)) is not None]
     truth = rec.of_type(GroundTruth)
     out = {"recording": str(recording), "observer": observer, "complete": rec.complete,

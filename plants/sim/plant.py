@@ -89,10 +89,11 @@ class SimPlant:
         if seed is not None:
             self.seed = seed
         cfg = self.config
-        spread_seed, noise_seed = np.random.SeedSequence(self.seed).spawn(2)
+        spread_seed, noise_seed, power_up_seed = np.random.SeedSequence(self.seed).spawn(3)
         if self.robot_seed is not None:
             spread_seed = np.random.SeedSequence([self.robot_seed, 1])
-        self.spread = sample_spread(cfg, np.random.default_rng(spread_seed))
+        # the heading origins belong to this power-up of the boards, not to the robot
+        self.spread = sample_spread(cfg, np.random.default_rng(spread_seed), np.random.default_rng(power_up_seed))
         self.rng = np.random.default_rng(noise_seed)
         self.model, self.index = _model.compile_model(cfg, self.spread, planar=self.planar, obstacles=self.obstacles)
         self.data = mujoco.MjData(self.model)

@@ -3,8 +3,9 @@
 Coil centre and tilt on its board, magnetometer chip offset, board mounting
 tilt and yaw, hard- and soft-iron distortion, accelerometer and gyro biases,
 per-board heading drift rate and sign. Everything here is fixed for the life
-of one physical robot; what changes sample to sample lives in the sensor
-models.
+of one physical robot, except the Game Rotation Vector heading origins: they
+are set at each power-up, so a plant draws them from its session's seed
+(``session_rng``). What changes sample to sample lives in the sensor models.
 """
 
 from __future__ import annotations
@@ -43,10 +44,12 @@ def _small_rotations(rng: np.random.Generator, n: int, tilt_std: float, yaw_std:
     return Rotation.from_rotvec(rv)
 
 
-def sample_spread(config: RobotConfig, rng: np.random.Generator) -> BoardSpread:
+def sample_spread(config: RobotConfig, rng: np.random.Generator,
+                  session_rng: np.random.Generator | None = None) -> BoardSpread:
     """Draw one robot's spread; switches in ``config.realism`` zero their part.
 
     The base board (0) is the reference: its mounting is exact by definition.
+    The heading origins come from ``session_rng`` (one power-up) when given, else from ``rng``.
     """
     n = config.n_boards
     s, real = config.sensors, config.realism
@@ -63,9 +66,10 @@ def sample_spread(config: RobotConfig, rng: np.random.Generator) -> BoardSpread:
     soft = np.eye(3) + 0.5 * (A + np.swapaxes(A, 1, 2))
     accel_bias = rng.normal(0, s.accel_bias_m_s2, (n, 3))
     gyro_bias = rng.normal(0, s.gyro_bias_rad_s, (n, 3))
-    world_heading = rng.uniform(-np.pi, np.pi)
+    power_up = rng if session_rng is None else session_rng
+    world_heading = power_up.uniform(-np.pi, np.pi)
     if real.independent_headings:
-        heading0 = rng.uniform(-np.pi, np.pi, n)
+        heading0 = power_up.uniform(-np.pi, np.pi, n)
     else:
         heading0 = np.full(n, world_heading)
     signs = rng.choice([-1.0, 1.0], n)

@@ -37,6 +37,7 @@ def test_fused_tracks_like_the_chain_in_a_short_trial_and_applies_fixes(config, 
     chain = QuaternionObserver(config.n_boards, config.pivot_spacing_m)
     est_q = [e for r in records if (e := chain.update(r)) is not None]
     s_f, s_q = score(est, truth), score(est_q, truth)
+    assert fused.headings_found == "shared"  # the boards were powered together
     # the paper: "magnetic corrections offered little benefit during 13-30 s trials" (here about none)
     assert s_f.backbone_rmse_mm < 1.1 * s_q.backbone_rmse_mm and s_f.backbone_rmse_mm < 5.0
     last = est[-1]
@@ -72,3 +73,27 @@ def test_magnetic_only_follows_the_fixes_without_drift_or_quaternions(config, mi
     inside = [e for e in est if e.t_s < 40.0]
     assert np.all(inside[-1].health & Health.NO_MAGNETIC_FIX)
     np.testing.assert_allclose(inside[-1].directions_W, np.tile([0, 0, -1.0], (config.n_modules, 1)))
+
+
+def test_fused_converges_from_arbitrary_per_board_headings(config, minute):
+    """Boards powered at different times: the window's fit finds each board's heading origin, and the fused
+    chain lands on one frame while the quaternion chain stays broken."""
+    from tests.plants.sim.helpers import quiet
+
+    model, iron, _ = minute
+    cfg = quiet(config, independent_headings=True)
+    sc = scenarios.build("3d-curl", cfg, 4)
+    plant = sc.make_plant(cfg, 4)
+    records = [r for frame in sc.frames(plant, 60.0) for r in frame]
+    truth = [r for r in records if isinstance(r, GroundTruth) and r.t_s > 45.0]
+    fused = FusedObserver(cfg.n_boards, cfg.pivot_spacing_m, model, iron=iron, init_s=45.0)
+    s_f = score([e for r in records if (e := fused.update(r)) is not None and e.t_s > 45.0], truth)
+    chain = QuaternionObserver(cfg.n_boards, cfg.pivot_spacing_m)
+    s_q = score([e for r in records if (e := chain.update(r)) is not None and e.t_s > 45.0], truth)
+    assert s_q.backbone_rmse_mm > 15.0 and fused.headings_found == "apart"
+    # converged onto one frame, though not to the shared-origin accuracy (each origin from ~16 window pulses)
+    assert s_f.backbone_rmse_mm < min(10.0, 0.25 * s_q.backbone_rmse_mm) and s_f.tip_rmse_mm < 20.0
+    # the origins relative to board 1 (board 1 against the never-tilting base is one world heading)
+    true = plant.spread.heading0_rad[2:] - plant.spread.heading0_rad[1]
+    found = fused.heading[2:] - fused.heading[1]
+    assert np.degrees(np.max(np.abs(np.angle(np.exp(1j * (found - true)))))) < 15.0

@@ -27,3 +27,8 @@ def test_integrated_acceleration_saturates(config, trial, constrained):
     assert np.all(np.linalg.norm(last.backbone_W, axis=1) <= reach + 1e-9)  # never beyond the chain's reach
     if constrained:
         np.testing.assert_allclose(np.linalg.norm(np.diff(last.backbone_W, axis=0), axis=1), config.pivot_spacing_m)
+        # every joint within its bend limit of its parent (the base hangs along e = -z)
+        u = np.vstack([[0.0, 0.0, -1.0], last.directions_W])
+        bends = np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1.0, 1.0))
+        assert np.all(bends <= config.bend_limit_rad + 1e-9)
+        assert np.max(bends) > 0.9 * config.bend_limit_rad  # saturated: curled onto the stops
