@@ -40,9 +40,21 @@ class SegmentFilterBank:
     sigma_m : standard deviation of a magnetic fix's direction, rad
     damping_s : time constant of the decay of b's unobservable component about u_q
     p0 : initial variance, rad^2
+    update : "paper" (eq:eskf-update as written: the innovation Log(u_q -> u_m) - b
+        measures b directly, H = I) or "tangent" (the linearized measurement
+        u_m = exp([b]x) u_q: H = -[u_hat]x, so a fix informs only the two
+        directions of b it can see, and b's part along world z, a heading
+        error, is learnt across poses; the part about u_q is then damped
+        only slowly, with ``tangent_damping_s``)
+    tangent_damping_s : the damping time constant in the "tangent" update
     """
 
-    def __init__(self, n: int, sigma_b: float, sigma_m: float, damping_s: float = 5.0, p0: float = 0.1) -> None:
+    def __init__(self, n: int, sigma_b: float, sigma_m: float, damping_s: float = 5.0, p0: float = 0.1,
+                 update: str = "paper", tangent_damping_s: float = 600.0) -> None:
+        if update not in ("paper", "tangent"):
+            raise ValueError(f"segment filter: expected update 'paper' or 'tangent', got {update!r}")
+        self.mode = update
+        self.damping_now_s = damping_s if update == "paper" else tangent_damping_s
         for name, v in (("sigma_b", sigma_b), ("sigma_m", sigma_m), ("damping_s", damping_s), ("p0", p0)):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"segment filter: expected {name} > 0, got {v!r}")
@@ -58,7 +70,7 @@ class SegmentFilterBank:
             raise ValueError(f"segment filter: expected dt >= 0 s, got {dt_s}")
         self.P = self.P + (self.sigma_b**2 * dt_s) * np.eye(3)
         along = np.sum(self.b * u_q, axis=1, keepdims=True)
-        self.b = self.b - (1.0 - np.exp(-dt_s / self.damping_s)) * along * u_q
+        self.b = self.b - (1.0 - np.exp(-dt_s / self.damping_now_s)) * along * u_q
         return self.directions(u_q)
 
     def directions(self, u_q: np.ndarray) -> np.ndarray:
@@ -66,9 +78,28 @@ class SegmentFilterBank:
 
     def update(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
         """One magnetic fix of segment i (eq:eskf-update); return the innovation y."""
+        if self.mode == "tangent":
+            return self._update_tangent(i, u_q, u_m)
         y = log_between(u_q, u_m) - self.b[i]
         P = self.P[i]
         K = P @ np.linalg.inv(P + self.sigma_m**2 * np.eye(3))
         self.b[i] = self.b[i] + K @ y
         self.P[i] = (np.eye(3) - K) @ P
+        return y
+
+    def _update_tangent(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
+        """EKF update with the measurement's own Jacobian, in the tangent plane at u_hat (2 rows)."""
+        u_hat = rotate_by_rotvecs(self.b[i:i + 1], np.ascontiguousarray(u_q[None], dtype=float))[0]
+        u_hat = u_hat / np.linalg.norm(u_hat)
+        t1 = np.cross(u_hat, [1.0, 0.0, 0.0] if abs(u_hat[0]) < 0.9 else [0.0, 1.0, 0.0])
+        t1 /= np.linalg.norm(t1)
+        T = np.vstack([t1, np.cross(u_hat, t1)])          # (2, 3) tangent basis
+        y = T @ np.cross(log_between(u_hat, u_m), u_hat)   # the residual direction change, in the plane
+        skew = np.array([[0, -u_hat[2], u_hat[1]], [u_hat[2], 0, -u_hat[0]], [-u_hat[1], u_hat[0], 0]])
+        H = -T @ skew                                      # d(u_hat)/d(b) = -[u_hat]x, projected
+        P = self.P[i]
+        S = H @ P @ H.T + self.sigma_m**2 * np.eye(2)
+        K = P @ H.T @ np.linalg.inv(S)
+        self.b[i] = self.b[i] + K @ y
+        self.P[i] = (np.eye(3) - K @ H) @ P
         return y

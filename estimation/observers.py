@@ -23,11 +23,13 @@ class Observer(Protocol):
 VARIANTS = ("fused", "quaternion", "magnetic", "accel-quat", "accel")
 
 
-def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None, calibration=None) -> Observer:
+def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None, calibration=None,
+                  init_s: float = 45.0) -> Observer:
     """The observer variant ``name`` for this robot.
 
     ``fused`` and ``magnetic`` need a ``JointModel``; ``iron`` is per-board W, or ``calibration`` a
-    saved :class:`estimation.calibration.RobotCalibration` (its W_i and A_i; A_i is then not refitted).
+    saved :class:`estimation.calibration.RobotCalibration` (its W_i and A_i; A_i is then not refitted);
+    ``init_s`` their initialization window.
     """
     if name not in VARIANTS:
         raise ValueError(f"observer: expected one of {', '.join(VARIANTS)}, got {name!r}")
@@ -52,6 +54,6 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
                 raise ValueError(f"observer {name!r}: expected a calibration for {config.n_boards} boards, "
                                  f"got one for {calibration.n_boards}")
             return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=calibration.iron_W,
-                       alignment=calibration.alignment)
-        return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron)
+                       alignment=calibration.alignment, init_s=init_s)
+        return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron, init_s=init_s)
     raise AssertionError(f"observer {name!r}: listed in VARIANTS but not built")  # pragma: no cover

@@ -46,15 +46,17 @@ def _cmd_train_joint_model(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from experiments.evaluate import markdown_table, run
+    from experiments.evaluate import drift_table, markdown_table, run
 
     result = run(trials=args.trials, seed=args.seed, seconds=args.seconds, init_s=args.init_seconds, poses=args.poses,
+                 cyclic_s=args.cyclic_seconds, hold_s=args.hold_seconds,
                  out_dir=args.out, config=_robot(args), progress=not args.json and sys.stderr.isatty())
     if args.json:
         print(json.dumps(result))
     else:
         print("Backbone RMSE (mm)\n" + markdown_table(result, "backbone_rmse_mm"))
         print("Tip RMSE (mm)\n" + markdown_table(result, "tip_rmse_mm"))
+        print("Drift (mm / 50 s)\n" + drift_table(result))
         print("written:", ", ".join(result.get("outputs", [])))
     return 0
 
@@ -124,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seconds", type=float, default=20.0, help="scored length of each trial")
     e.add_argument("--init-seconds", type=float, default=45.0, help="initialization window before each trial")
     e.add_argument("--poses", type=int, default=6000, help="training-rig poses for the joint model")
+    e.add_argument("--cyclic-seconds", type=float, default=500.0, help="cyclic drift recording (the paper: 500 s; 0 skips)")
+    e.add_argument("--hold-seconds", type=float, default=300.0, help="static hold drift recording (the paper: 1800 s; 0 skips)")
     e.add_argument("--out", default="runs/evaluate", help="folder for table.json and table.md")
     e.add_argument("--robot", help="RobotConfig TOML file")
     e.add_argument("--json", action="store_true")

@@ -17,17 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from estimation.calibration import RobotCalibration, fit_ellipsoid
-from estimation.fused import FusedObserver
+from estimation.calibration import RobotCalibration
+from estimation.sim_assets import sim_calibration
 from estimation.joint_data import JointDataset
 from estimation.observers import VARIANTS, make_observer
 from estimation.training import train_joint_model
-from experiments.metrics import align, score
+from experiments.metrics import align, drift_mm_per_50s, fix_errors_deg, magnetic_errors, score
 from plants.measurements import GroundTruth
 from plants.robot import RobotConfig
 from plants.sim import scenarios
-from plants.sim.iron_rig import rotation_samples
-from plants.sim.spread import sample_spread
 from plants.sim.training_rig import collect
 
 
@@ -46,42 +44,61 @@ def markdown_table(result: dict, metric: str) -> str:
     return head + "\n".join(rows) + "\n"
 
 
-def calibrate(config: RobotConfig, model, spread, seed: int, rng: np.random.Generator, *,
-              init_s: float = 45.0) -> RobotCalibration:
-    """The robot's calibration session: W_i from an iron session, A_i from a 3d curl's initialization window."""
-    fits = [fit_ellipsoid(rotation_samples(config, spread, b, 400, rng), config.sensors.earth_field_T)
-            for b in range(config.n_boards)]
-    iron = np.array([f.W for f in fits])
-    sc = scenarios.build("3d-curl", config, 99 + seed)
-    plant = sc.make_plant(config, 99 + seed, robot_seed=seed)
-    obs = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=init_s, headings="shared")
-    for frame in sc.frames(plant, init_s + 1.5):  # the window counts from q^0 capture (0.5 s)
-        for r in frame:
-            obs.update(r)
-    if obs.headings_found is None:
-        raise RuntimeError("evaluate: the calibration window ended before the alignment fit")  # pragma: no cover
-    return RobotCalibration(iron, np.array([f.hard_iron_T for f in fits]), obs.align.copy(),
-                            {"source": "sim", "robot_seed": seed, "window_s": init_s,
-                             "alignment_rms_deg": np.degrees(np.nan_to_num(obs.alignment_rms_rad)).round(2).tolist()})
+def drift_runs(config: RobotConfig, model, calibration: RobotCalibration, seed: int, init_s: float,
+               durations_s: dict[str, float], bar=None) -> dict[str, dict[str, float]]:
+    """The paper's drift columns: each variant's tip drift per 50 s (:func:`drift_mm_per_50s`) on the
+    ``cyclic`` and ``hold`` recordings, after the initialization window; {variant: {name: mm}}."""
+    out: dict[str, dict[str, float]] = {v: {} for v in VARIANTS}
+    for name, seconds in durations_s.items():
+        if seconds <= 0:
+            continue
+        sc = scenarios.build(name, config, 7000 + seed)
+        plant = sc.make_plant(config, 7000 + seed, robot_seed=seed)
+        records = [r for frame in sc.frames(plant, init_s + seconds) for r in frame]
+        for v in VARIANTS:
+            obs = make_observer(v, config, joint_model=model, calibration=calibration, init_s=max(0.0, init_s - 1.0))
+            est = [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
+            out[v][name] = round(drift_mm_per_50s(est), 2)
+        if bar is not None:
+            bar.update(1)
+    return out
+
+
+def drift_table(result: dict) -> str:
+    """Rows of variants, columns Cyclic and Hold (absent runs left blank), with the magnetic fix errors."""
+    rows = ["| Method | Cyclic | Hold |", "|---|---|---|"]
+    for v, d in result["drift_mm_per_50s"].items():
+        rows.append(f"| {v} | " + " | ".join(f"{d[k]:.1f}" if k in d else "" for k in ("cyclic", "hold")) + " |")
+    m = result["magnetic_fix_error_deg"]
+    if m is None:
+        return "\n".join(rows) + "\n\nMagnetic fixes at coil activation: none in the scored trials\n"
+    return ("\n".join(rows) + f"\n\nMagnetic fixes at coil activation ({m['fixes']}): median {m['median_deg']:.1f} deg, "
+            f"RMS {m['rms_deg']:.1f} deg, p95 {m['p95_deg']:.1f} deg\n")
 
 
 def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float = 45.0, poses: int = 6000,
+        cyclic_s: float = 500.0, hold_s: float = 300.0,
         out_dir: str | Path | None = "runs/evaluate", config: RobotConfig | None = None, progress: bool = True) -> dict:
-    """Simulate, replay and score; return {"scenarios": {...}, "pooled": {...}} (mm, mean and std)."""
+    """Simulate, replay and score; return {"scenarios": {...}, "pooled": {...}, "drift_mm_per_50s": {...}} (mm).
+
+    ``cyclic_s`` and ``hold_s``: lengths of the two drift recordings (the paper: 500 s and 30 min); 0 skips one.
+    """
     if trials < 1 or seconds <= 0:
         raise ValueError(f"evaluate: expected trials >= 1 and seconds > 0, got {trials} and {seconds}")
+    if cyclic_s < 0 or hold_s < 0:
+        raise ValueError(f"evaluate: expected drift recording lengths >= 0 s, got {cyclic_s} and {hold_s}")
     config = config or RobotConfig()
-    rng = np.random.default_rng(seed)
-    spread = sample_spread(config, np.random.default_rng(np.random.SeedSequence([seed, 1])))
     data = JointDataset.from_rig(collect(config, poses, 3, seed))
     model, report = train_joint_model(data, holdout_sessions=[2], epochs=60, seed=seed)
-    calibration = calibrate(config, model, spread, seed, rng, init_s=init_s)
+    calibration = sim_calibration(config, model, robot_seed=seed, init_s=init_s, use_cache=False)
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(scenarios.NAMES) * trials, unit="trial", desc="evaluate", leave=False)
+        bar = tqdm(total=len(scenarios.NAMES) * trials + (cyclic_s > 0) + (hold_s > 0), unit="run", desc="evaluate",
+                   leave=False)
     per: dict[str, dict[str, dict[str, list[float]]]] = {}
+    fix_errors: list[np.ndarray] = []
     figure_trials: dict[str, dict] = {}
     try:
         for name in scenarios.NAMES:
@@ -93,15 +110,19 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
                 records = [r for frame in sc.frames(plant, init_s + seconds) for r in frame]
                 truth = [r for r in records if isinstance(r, GroundTruth) and r.t_s >= init_s]
                 for v in VARIANTS:
-                    obs = make_observer(v, config, joint_model=model, calibration=calibration)
+                    obs = make_observer(v, config, joint_model=model, calibration=calibration, init_s=max(0.0, init_s - 1.0))
                     est = [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
                     s = score(est, truth)
+                    if v == "fused":
+                        fix_errors.append(fix_errors_deg([f for f in obs.fixes if f[0] >= init_s], truth,
+                                                         align(est, truth)))
                     if k == 0:
                         figure_trials.setdefault(name, {})[v] = align(est, truth)
                     per[name][v]["backbone_rmse_mm"].append(s.backbone_rmse_mm)
                     per[name][v]["tip_rmse_mm"].append(s.tip_rmse_mm)
                 if bar is not None:
                     bar.update(1)
+        drift = drift_runs(config, model, calibration, seed, init_s, {"cyclic": cyclic_s, "hold": hold_s}, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -109,8 +130,11 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         "scenarios": {n: {v: {m: _mean_std(x) for m, x in d.items()} for v, d in per[n].items()} for n in per},
         "pooled": {v: {m: _mean_std([x for n in per for x in per[n][v][m]]) for m in ("backbone_rmse_mm", "tip_rmse_mm")}
                    for v in VARIANTS},
+        "drift_mm_per_50s": drift,
+        "magnetic_fix_error_deg": (magnetic_errors(np.concatenate(fix_errors)).as_dict()
+                                   if sum(len(f) for f in fix_errors) else None),
         "joint_model_holdout_median_deg": round(report.holdout_median_deg, 3),
-        "trials": trials, "seconds": seconds, "init_s": init_s, "seed": seed,
+        "trials": trials, "seconds": seconds, "init_s": init_s, "seed": seed, "cyclic_s": cyclic_s, "hold_s": hold_s,
     }
     if out_dir is not None:
         import json
@@ -120,7 +144,8 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         (out / "table.json").write_text(json.dumps(result, indent=1))
         calibration.save(out / "calibration.npz")
         (out / "table.md").write_text("## Backbone RMSE (mm)\n\n" + markdown_table(result, "backbone_rmse_mm")
-                                      + "\n## Tip RMSE (mm)\n\n" + markdown_table(result, "tip_rmse_mm"))
+                                      + "\n## Tip RMSE (mm)\n\n" + markdown_table(result, "tip_rmse_mm")
+                                      + "\n## Drift (mm / 50 s)\n\n" + drift_table(result))
         from experiments.plots import plot_evaluation
 
         png = plot_evaluation(out / "figure.png", figure_trials)

@@ -125,3 +125,59 @@ def score(estimates: list[Estimate], truth: list[GroundTruth], *,
         time_offset_ms=1e3 * a.time_offset_s,
         frames=len(estimates),
     )
+
+
+def drift_mm_per_50s(estimates: list[Estimate]) -> float:
+    """The paper's drift: change of the estimated tip per 50 s, averaged over x, y and z, mm.
+
+    Each coordinate's change is the least-squares slope of the tip position
+    over the recording (so a periodic motion contributes only its trend), in
+    absolute value, times 50 s. It needs no ground truth and, as the paper
+    says, may include physical motion (creep).
+    """
+    if len(estimates) < 2:
+        raise ValueError(f"drift: expected at least 2 estimates, got {len(estimates)}")
+    t = np.array([e.t_s for e in estimates])
+    if t[-1] - t[0] <= 0:
+        raise ValueError("drift: expected estimates spanning some time, got one instant")
+    tip = np.array([e.backbone_W[-1] for e in estimates])
+    slope = np.polyfit(t - t[0], tip, 1)[0]            # (3,) m/s
+    return float(1e3 * 50.0 * np.mean(np.abs(slope)))
+
+
+@dataclass(frozen=True)
+class MagneticErrors:
+    """Angle between each magnetic fix u_i^m and the true joint direction at coil activation, deg."""
+
+    median_deg: float
+    rms_deg: float
+    p95_deg: float
+    fixes: int
+
+    def as_dict(self) -> dict:
+        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+def fix_errors_deg(fixes, truth: list[GroundTruth], aligned: Aligned) -> np.ndarray:
+    """Each magnetic fix's angle to the true joint direction at coil activation, deg, in the comparison
+    frame of ``aligned`` (its heading and time offset).
+
+    ``fixes``: (t_s, joint index 0..N-1, u_m (3,)) triples, e.g. ``FusedObserver.fixes``.
+    """
+    fixes = list(fixes)
+    if not fixes:
+        return np.zeros(0)
+    track = TruthTrack.of(truth)
+    t = np.array([f[0] for f in fixes])
+    j = np.array([f[1] for f in fixes], dtype=int)
+    u_m = Rotation.from_euler("z", aligned.heading_rad).apply(np.array([f[2] for f in fixes]))
+    _, u_true = track.at(t + aligned.time_offset_s)
+    return np.degrees(angle_between(u_m, u_true[np.arange(len(t)), j]))
+
+
+def magnetic_errors(errors_deg: np.ndarray) -> MagneticErrors:
+    """Median, RMS and 95th percentile of fix errors (:func:`fix_errors_deg`, possibly pooled over trials)."""
+    err = np.asarray(errors_deg, dtype=float)
+    if err.size == 0:
+        raise ValueError("metrics: expected magnetic fixes, got none (did the initialization window end?)")
+    return MagneticErrors(float(np.median(err)), float(np.sqrt(np.mean(err**2))), float(np.percentile(err, 95)), err.size)

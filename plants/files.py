@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
@@ -11,3 +12,11 @@ def require_file(path: str | Path, what: str, kind: str) -> Path:
     if not p.exists():
         raise FileNotFoundError(f"{what}: expected {kind}, but {p} does not exist")
     return p
+
+
+def cache_dir() -> Path:
+    """The package's cache folder: ``$TDCR_CACHE_DIR``, else ``~/.cache/tdcr-loop`` (created)."""
+    root = os.environ.get("TDCR_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "tdcr-loop")
+    path = Path(root)
+    path.mkdir(parents=True, exist_ok=True)
+    return path

@@ -18,10 +18,10 @@ import hashlib
 import json
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from plants.files import cache_dir
 from plants.robot import CoilConfig, RobotConfig
 
 MU0 = 4e-7 * np.pi
@@ -123,13 +123,6 @@ def neighbour_box(config: RobotConfig, spacing_m: float = 0.0007) -> FieldBox:
     return FieldBox((-reach, -reach, z_lo), (reach, reach, z_hi), spacing_m)
 
 
-def _cache_dir() -> Path:
-    root = os.environ.get("TDCR_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "tdcr-loop")
-    path = Path(root)
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
 class FastCoilField:
     """Table of the coil's field per ampere over a box, trilinear inside, dipole outside.
 
@@ -159,7 +152,7 @@ class FastCoilField:
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
     def _load_or_build(self, use_cache: bool) -> np.ndarray:
-        path = _cache_dir() / f"coil_table_{self._key()}.npy" if use_cache else None
+        path = cache_dir() / f"coil_table_{self._key()}.npy" if use_cache else None
         if path is not None and path.exists():
             return np.load(path)
         axes = [self.lo[i] + np.arange(self.shape[i]) * self.box.spacing_m for i in range(3)]

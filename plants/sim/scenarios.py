@@ -6,6 +6,11 @@
 * ``3d-hand``: tendons slack (servos torque-off), a hand bending the chain in
   3D past the actuated workspace, with some twist.
 
+and the paper's two drift recordings (Drift and Hysteresis):
+
+* ``cyclic``: one tendon, pull-release cycles of half a spool turn, 10 s each.
+* ``hold``: one tendon curls the robot in 5 s and holds it there.
+
 A scenario builds its plant and then drives it once per attitude frame, as
 the paper's operator did: the active spool tracks
 p*(t) = p_0 + A/2 [1 - cos(2 pi t / T)] on its encoder (the paper's cyclic
@@ -25,6 +30,9 @@ from plants.sim.model import Box
 from plants.sim.plant import HandForce, SimPlant
 
 NAMES = ("2d-curl", "2d-obstacle", "3d-curl", "3d-hand")
+#: the paper's drift recordings (no ground truth there): 50 pull-release cycles of half a spool turn, 10 s each;
+#: one curled configuration held still
+DRIFT_NAMES = ("cyclic", "hold")
 
 
 @dataclass(frozen=True)
@@ -36,13 +44,18 @@ class CurlProgram:
     period_s: float
     start_s: float = 1.0
     gain_per_s: float = 4.0
+    hold: bool = False  # stop at the top of the first stroke and stay there
+
+    def _tau(self, t_s: float) -> float:
+        tau = max(0.0, t_s - self.start_s)
+        return min(tau, 0.5 * self.period_s) if self.hold else tau
 
     def target_rad(self, t_s: float) -> float:
-        tau = max(0.0, t_s - self.start_s)
+        tau = self._tau(t_s)
         return 0.5 * self.amplitude_rad * (1.0 - np.cos(2 * np.pi * tau / self.period_s))
 
     def target_rate_rad_s(self, t_s: float) -> float:
-        if t_s < self.start_s:
+        if t_s < self.start_s or (self.hold and t_s - self.start_s >= 0.5 * self.period_s):
             return 0.0
         tau = t_s - self.start_s
         return 0.5 * self.amplitude_rad * (2 * np.pi / self.period_s) * np.sin(2 * np.pi * tau / self.period_s)
@@ -123,9 +136,10 @@ class Scenario:
 
 def build(name: str, config: RobotConfig, seed: int) -> Scenario:
     """The scenario ``name`` for this robot, its free parameters drawn from ``seed``."""
-    if name not in NAMES:
-        raise ValueError(f"scenario: expected one of {', '.join(NAMES)}, got {name!r}")
-    rng = np.random.default_rng(np.random.SeedSequence([seed, NAMES.index(name)]))
+    every = NAMES + DRIFT_NAMES
+    if name not in every:
+        raise ValueError(f"scenario: expected one of {', '.join(every)}, got {name!r}")
+    rng = np.random.default_rng(np.random.SeedSequence([seed, every.index(name)]))
     L, N = config.pivot_spacing_m, config.n_modules
     # tendon travel that bends every joint ~20 deg: N * r_t * 0.35 rad, on the spool radius
     full = N * config.tendons.routing_radius_m * 0.35 / config.spool.radius_m
@@ -138,6 +152,13 @@ def build(name: str, config: RobotConfig, seed: int) -> Scenario:
             x = side * float(rng.uniform(0.055, 0.07))
             obstacles = (Box((x + side * 0.04, 0.0, -0.6 * N * L), (0.04, 0.08, 0.3 * N * L)),)
         return Scenario(name, True, obstacles, curl, None)
+    if name in DRIFT_NAMES:
+        tendon = int(rng.integers(0, config.tendons.count))
+        # half a spool turn (the paper), or the stroke that bends every joint ~20 deg if that is shorter
+        stroke = float(min(np.pi, 1.2 * full))
+        if name == "cyclic":
+            return Scenario(name, False, (), CurlProgram(tendon, stroke, 10.0), None)
+        return Scenario(name, False, (), CurlProgram(tendon, stroke, 10.0, hold=True), None)
     if name == "3d-curl":
         curl = CurlProgram(int(rng.integers(0, config.tendons.count)), amplitude_rad=float(full * rng.uniform(1.0, 1.3)),
                            period_s=float(rng.uniform(10, 14)))

@@ -73,3 +73,30 @@ def test_bad_parameters_are_rejected():
         SegmentFilterBank(2, sigma_b=1e-3, sigma_m=0.0)
     with pytest.raises(ValueError, match="dt >= 0"):
         SegmentFilterBank(1, sigma_b=1e-3, sigma_m=0.1).predict(-1.0, unit(np.array([[0, 0, -1.0]])))
+
+
+def _heading_error_run(update):
+    """A board whose quaternion heading is off by 6 deg: fixes at poses around the cap, then a new pose."""
+    rng = np.random.default_rng(4)
+    heading_error = Rotation.from_rotvec([0.0, 0.0, np.radians(6.0)])
+    bank = SegmentFilterBank(1, sigma_b=2e-3, sigma_m=np.radians(2.0), update=update)
+    for k in range(120):
+        az = 2 * np.pi * k / 7.3
+        u_true = unit([np.sin(0.5) * np.cos(az), np.sin(0.5) * np.sin(az), -np.cos(0.5)])
+        u_q = heading_error.inv().apply(u_true)
+        bank.predict(0.3, u_q[None])
+        noisy = Rotation.from_rotvec(rng.normal(0, np.radians(2.0) / np.sqrt(2), 3)).apply(u_true)
+        bank.update(0, u_q, unit(noisy))
+    u_new = unit([np.sin(0.5) * np.cos(1.0), np.sin(0.5) * np.sin(1.0), -np.cos(0.5)])  # a pose between fixes
+    est = bank.directions(heading_error.inv().apply(u_new)[None])[0]
+    return np.degrees(np.arccos(np.clip(est @ u_new, -1, 1))), bank
+
+
+def test_tangent_update_learns_a_heading_error_across_poses():
+    """With H = -[u_hat]x the filter learns b ~ 6 deg about world z, right at poses it never saw;
+    the paper's update (H = I) keeps re-estimating a per-pose correction and lags a moving pose."""
+    err_tangent, bank = _heading_error_run("tangent")
+    err_paper, _ = _heading_error_run("paper")
+    assert err_tangent < 1.0
+    assert np.degrees(bank.b[0, 2]) == pytest.approx(6.0, abs=1.5)
+    assert err_paper > 2.0 * err_tangent

@@ -45,9 +45,11 @@ def test_fused_tracks_like_the_chain_in_a_short_trial_and_applies_fixes(config, 
     assert np.all(last.mag_fix_age_s < 2 * period)              # every joint corrected since the window ended
     assert not np.any(last.health & Health.NO_MAGNETIC_FIX)
     assert np.all(np.isinf(est[10].mag_fix_age_s))              # none inside the initialization window
-    # fixes kept P below the random walk alone (p0 + sigma_b^2 t)
+    # fixes kept P below the random walk alone (p0 + sigma_b^2 t) in the two directions a fix sees;
+    # along u_hat (the tangent update's unobservable direction) it is the walk itself
     walk = fused.filters.p0 + fused.sigma_b**2 * (last.t_s - est[0].t_s)
-    assert np.all(np.linalg.eigvalsh(last.covariance) < 0.95 * walk)
+    eig = np.linalg.eigvalsh(last.covariance)
+    assert np.all(eig[:, :2] < 0.95 * walk) and np.all(eig[:, 2] <= 1.001 * walk)
 
 
 def test_fused_needs_matching_calibration(config, minute):

@@ -58,3 +58,47 @@ def test_no_truth_is_a_clear_error():
     _, est = truth_and_estimates()
     with pytest.raises(ValueError, match="expected ground truth records"):
         score(est, [])
+
+
+def _estimate(t, points):
+    n = len(points) - 1
+    u = np.diff(points, axis=0) / L
+    return Estimate(t, points, u, tip_height_m(u, L), np.zeros(n, dtype=np.int64), np.zeros((n, 3, 3)),
+                    np.full(n, np.inf))
+
+
+def test_drift_is_the_tips_trend_per_50s_averaged_over_xyz():
+    """A tip creeping (1, -2, 0.5) mm per 50 s under a 10 s cycle: the cycle averages out, the trend stays."""
+    from experiments.metrics import drift_mm_per_50s
+
+    t = np.arange(0.0, 500.0, 0.06)
+    trend = np.array([1.0, -2.0, 0.5]) * 1e-3 / 50.0
+    est = []
+    for tk in t:
+        p = backbone_points(np.tile([0, 0, -1.0], (3, 1)), L)
+        p[-1] = p[-1] + trend * tk + np.array([0.0, 0.0, 0.02]) * (1 - np.cos(2 * np.pi * tk / 10.0))
+        est.append(_estimate(tk, p))
+    assert drift_mm_per_50s(est) == pytest.approx((1.0 + 2.0 + 0.5) / 3, rel=0.02)
+    with pytest.raises(ValueError, match="at least 2 estimates"):
+        drift_mm_per_50s(est[:1])
+
+
+def test_fix_errors_are_the_angles_to_the_truth_at_coil_activation():
+    """Fixes equal to the truth (after the fitted heading) err by zero; one tilted by 5 deg errs by 5 deg."""
+    from experiments.metrics import align, fix_errors_deg, magnetic_errors
+
+    truth, est = truth_and_estimates(heading=0.7)
+    a = align(est, truth)
+    fixes = []
+    for k in (5, 17, 30):
+        u_est = est[k].directions_W
+        fixes += [(est[k].t_s, j, u_est[j]) for j in range(len(u_est))]
+    tilted = Rotation.from_rotvec([np.radians(5.0), 0, 0]).apply(Rotation.from_euler("z", -a.heading_rad).apply(
+        truth[40].joint_dir_W[2]))
+    err = fix_errors_deg(fixes + [(truth[40].t_s, 2, tilted)], truth, a)
+    np.testing.assert_allclose(err[:-1], 0.0, atol=1e-6)
+    assert err[-1] == pytest.approx(5.0, abs=0.2)
+    m = magnetic_errors(err)
+    assert m.fixes == 13 and m.median_deg < 1e-6 and m.p95_deg > 0.0
+    with pytest.raises(ValueError, match="expected magnetic fixes"):
+        magnetic_errors(np.zeros(0))

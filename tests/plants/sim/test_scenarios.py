@@ -53,8 +53,23 @@ def test_3d_hand_bends_with_slack_tendons(config):
     assert tension.mean() < 0.5 and tension.max() < 3.5
 
 
+def test_drift_recordings_cycle_and_hold(config):
+    """cyclic: half a spool turn in 10 s cycles, back to the start each cycle; hold: up in 5 s and stays."""
+    cyc = scenarios.build("cyclic", config, 0)
+    c = cyc.curl
+    assert c.amplitude_rad == pytest.approx(np.pi) and c.period_s == 10.0
+    assert c.target_rad(c.start_s + 5.0) == pytest.approx(np.pi) and c.target_rad(c.start_s + 30.0) == pytest.approx(0.0)
+    hold = scenarios.build("hold", config, 0)
+    h = hold.curl
+    for t in (h.start_s + 5.0, h.start_s + 7.0, h.start_s + 600.0):
+        assert h.target_rad(t) == pytest.approx(np.pi) and h.target_rate_rad_s(t) == 0.0
+    truth = [r for r in drive(hold, hold.make_plant(config, 0), 9.0) if isinstance(r, GroundTruth)]
+    heights = np.array([g.tip_height_m(config.pivot_spacing_m) for g in truth if g.t_s > 7.0])
+    assert heights.min() > 0.005 and np.ptp(heights) < 0.002  # curled, and held still
+
+
 def test_unknown_scenario_is_named_in_the_error(config):
-    with pytest.raises(ValueError, match="expected one of 2d-curl, 2d-obstacle, 3d-curl, 3d-hand, got 'curl'"):
+    with pytest.raises(ValueError, match="expected one of 2d-curl, 2d-obstacle, 3d-curl, 3d-hand, cyclic, hold, got 'curl'"):
         scenarios.build("curl", config, 0)
 
 

@@ -1,0 +1,335 @@
+"""TendonRobotEnv: a Gymnasium environment over a plant and an observer, with a height or a shape task.
+
+One step is one attitude frame (about 60 ms): the action's spool velocities
+go to the plant, the frame's records go through the observer, and the
+observation is the observer's output (backbone points, joint directions,
+tip height), the spool positions relative to the trial's reference and the
+task's target. The simulator's ground truth never enters the observation; it
+is in ``info`` (sim only), keys prefixed ``true_``.
+
+``reset`` runs the paper's trial start: the observer captures q^0 while the
+robot hangs straight (its first 0.5 s), then ``settle_s`` at zero command;
+the median spool position over the settle is the reference (spool_rad = 0
+there, and the PID never unwinds past it).
+
+Safety (``terminated``): a joint estimated at its bend limit for longer than
+``limit_hold_s``, a tendon over ``max_tension_N`` (sim: the physics; a real
+plant reports its own faults), or a plant fault. Time limits come from the
+TimeLimit wrapper (``max_episode_steps`` at registration).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from estimation.estimate import Estimate
+from plants.measurements import GroundTruth, SpoolState
+from plants.robot import RobotConfig
+
+TASKS = ("height", "shape")
+#: the reward's error scale: an error of this size costs 1 per step
+REWARD_SCALE_M = 0.010
+
+
+def height_reward(achieved_m: float | np.ndarray, desired_m: float | np.ndarray) -> float | np.ndarray:
+    """The height task's reward: minus the height error in units of 10 mm (a pure function of the two)."""
+    return -np.abs(np.asarray(achieved_m) - np.asarray(desired_m)) / REWARD_SCALE_M
+
+
+def shape_reward(achieved_W: np.ndarray, desired_W: np.ndarray) -> float:
+    """The shape task's reward: minus the RMS distance of the backbone points p_1..p_N, in units of 10 mm."""
+    d = np.linalg.norm(np.asarray(achieved_W)[1:] - np.asarray(desired_W)[1:], axis=-1)
+    return -float(np.sqrt(np.mean(d**2))) / REWARD_SCALE_M
+
+
+def arc_backbone(config: RobotConfig, bend_per_joint_rad: float, azimuth_rad: float) -> np.ndarray:
+    """Backbone points (N + 1, 3) of a constant-curvature bend: every joint turned by the same angle
+    in the plane at ``azimuth_rad`` (toward +x at 0)."""
+    n, L = config.n_modules, config.pivot_spacing_m
+    tilt = bend_per_joint_rad * np.arange(1, n + 1)
+    u = np.column_stack([np.sin(tilt) * np.cos(azimuth_rad), np.sin(tilt) * np.sin(azimuth_rad), -np.cos(tilt)])
+    return np.vstack([np.zeros(3), L * np.cumsum(u, axis=0)])
+
+
+class TendonRobotEnv(gym.Env):
+    """See the module docstring.
+
+    Parameters
+    ----------
+    task : "height" or "shape"
+    config : the robot (default: the paper's, with ``n_modules`` if given)
+    n_modules : shorthand for a robot of that many modules (the height-hold demo used 8)
+    plant : "sim" (default) or a plant object with the SimPlant interface
+    observer : an observer variant name ("fused" by default) or an observer object
+    joint_model, calibration : the fused observer's assets (default: made once for the sim and cached)
+    target_height_m : the height task's target (None: drawn per episode in [10, 60] mm)
+    robot_seed : the simulated robot's manufacturing spread (fixed across episodes)
+    active_tendons : the servos with torque on (None: all); the others are torque-off, their tendons
+        pay out freely and their entries of the action are ignored. The height task uses one tendon,
+        chosen before the trial (the paper); holding an antagonist would buckle the chain into a zig-zag.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 16}
+
+    def __init__(self, task: str = "height", *, config: RobotConfig | None = None, n_modules: int | None = None,
+                 plant: Any = "sim", observer: Any = "fused", joint_model=None, calibration=None,
+                 target_height_m: float | None = 0.040, robot_seed: int = 0, settle_s: float = 2.0,
+                 limit_hold_s: float = 3.0, max_tension_N: float = 40.0, active_tendons: tuple[int, ...] | None = None,
+                 render_mode: str | None = None) -> None:
+        if task not in TASKS:
+            raise ValueError(f"env: expected task one of {', '.join(TASKS)}, got {task!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"env: expected render_mode one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if config is None:
+            config = RobotConfig() if n_modules is None else RobotConfig(n_modules=n_modules)
+        elif n_modules is not None and n_modules != config.n_modules:
+            raise ValueError(f"env: expected n_modules to match the config ({config.n_modules}), got {n_modules}")
+        self.task, self.config, self.render_mode = task, config, render_mode
+        self.robot_seed, self.settle_s = robot_seed, settle_s
+        self.limit_hold_s, self.max_tension_N = limit_hold_s, max_tension_N
+        self.fixed_target_m = target_height_m
+        self._plant_spec, self._observer_spec = plant, observer
+        self._joint_model, self._calibration = joint_model, calibration
+        self.plant = None
+        self.observer = None
+        n, L, k = config.n_modules, config.pivot_spacing_m, config.tendons.count
+        active = tuple(range(k)) if active_tendons is None else tuple(int(i) for i in active_tendons)
+        if not active or any(not 0 <= i < k for i in active):
+            raise ValueError(f"env: expected active tendons among 0..{k - 1}, got {active_tendons!r}")
+        self.active = np.zeros(k, dtype=bool)
+        self.active[list(active)] = True
+        v = config.spool.velocity_limit_rad_s
+        self.action_space = spaces.Box(-v, v, shape=(k,), dtype=np.float32)
+        reach = n * L
+        obs = {
+            "backbone_m": spaces.Box(-reach, reach, shape=(n + 1, 3), dtype=np.float32),
+            "directions": spaces.Box(-1.0, 1.0, shape=(n, 3), dtype=np.float32),
+            "tip_height_m": spaces.Box(0.0, 2 * reach, shape=(1,), dtype=np.float32),
+            "spool_rad": spaces.Box(-1e3, 1e3, shape=(k,), dtype=np.float32),
+            "time_s": spaces.Box(0.0, np.inf, shape=(1,), dtype=np.float32),
+        }
+        if task == "height":
+            obs["target_height_m"] = spaces.Box(0.0, 2 * reach, shape=(1,), dtype=np.float32)
+        else:
+            obs["target_backbone_m"] = spaces.Box(-reach, reach, shape=(n + 1, 3), dtype=np.float32)
+        self.observation_space = spaces.Dict(obs)
+        self._fig = None
+
+    # --- construction of the stateful parts ------------------------------------
+    def _make_plant(self, seed: int):
+        if self._plant_spec == "sim":
+            from plants.sim.plant import SimPlant
+
+            if self.plant is None:
+                self.plant = SimPlant(self.config, seed=seed, robot_seed=self.robot_seed)
+            else:
+                self.plant.reset(seed)
+        elif isinstance(self._plant_spec, str):
+            raise ValueError(f"env: expected plant 'sim' or a plant object, got {self._plant_spec!r} "
+                             "(the hardware plant is not built yet)")
+        else:
+            self.plant = self._plant_spec
+            self.plant.reset(seed)
+        self.plant.set_torque_enabled(self.active)
+        self.plant.command(np.zeros(self.config.tendons.count))
+
+    def _make_observer(self):
+        spec = self._observer_spec
+        if not isinstance(spec, str):
+            spec.reset()
+            return spec
+        if spec in ("fused", "magnetic"):
+            from estimation.fused import FusedObserver
+            from estimation.magnetic import MagneticObserver
+            from estimation.sim_assets import sim_calibration, sim_joint_model
+
+            if self._joint_model is None:
+                self._joint_model = sim_joint_model(self.config)
+            if self._calibration is None:
+                self._calibration = sim_calibration(self.config, self._joint_model, robot_seed=self.robot_seed)
+            cls = FusedObserver if spec == "fused" else MagneticObserver
+            # a calibrated robot whose boards were powered together: fixes from the first frame on
+            return cls(self.config.n_boards, self.config.pivot_spacing_m, self._joint_model,
+                       iron=self._calibration.iron_W, alignment=self._calibration.alignment, headings="shared")
+        from estimation.observers import make_observer
+
+        return make_observer(spec, self.config)
+
+    # --- the Gymnasium API -------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        plant_seed = int(self.np_random.integers(0, 2**31 - 1))
+        self._make_plant(plant_seed)
+        if self.observer is None or not isinstance(self._observer_spec, str):
+            self.observer = self._make_observer()
+        else:
+            self.observer.reset()
+        self._estimate: Estimate | None = None
+        self._spool = np.zeros(self.config.tendons.count)
+        self._truth: GroundTruth | None = None
+        self.spool_reference_rad = np.zeros(self.config.tendons.count)
+        self._at_limit_s = np.zeros(self.config.n_modules)
+        self.faults = 0
+        # q^0 capture (the observer's first frames) and the settle at zero command
+        settle: list[np.ndarray] = []
+        while self._estimate is None or self._estimate.t_s < self.settle_s:
+            self._advance()
+            if self._estimate is not None:
+                settle.append(self._spool.copy())
+        self.spool_reference_rad = np.median(settle, axis=0)
+        self.t0_s = self._estimate.t_s
+        self.target = self._draw_target(options or {})
+        return self._observation(), self._info()
+
+    def step(self, action):
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
+            raise ValueError(f"env: expected a finite action of shape {self.action_space.shape}, got {np.shape(action)}")
+        a = np.where(self.active, np.clip(a, self.action_space.low, self.action_space.high), 0.0)
+        self.plant.command(a)
+        t_before = self._estimate.t_s
+        fault = None
+        try:
+            self._advance()
+        except (RuntimeError, ValueError) as err:  # a plant or sensor fault ends the episode
+            fault = str(err)
+            self.faults += 1
+        dt = self._estimate.t_s - t_before
+        terminated, why = self._safety(dt, fault)
+        reward = self._reward()
+        info = self._info()
+        if why:
+            info["terminated_because"] = why
+        return self._observation(), reward, terminated, False, info
+
+    # --- internals -----------------------------------------------------------------
+    def _advance(self) -> None:
+        """One attitude frame of records through the observer (until it gives an estimate)."""
+        while True:
+            for r in self.plant.next_frame():
+                if isinstance(r, SpoolState):
+                    self._spool = np.asarray(r.position_rad, dtype=float)
+                elif isinstance(r, GroundTruth):
+                    self._truth = r
+                e = self.observer.update(r)
+                if e is not None:
+                    self._estimate = e
+            if self._estimate is not None:
+                return
+
+    def _draw_target(self, options: dict):
+        if self.task == "height":
+            if "target_height_m" in options:
+                return float(options["target_height_m"])
+            if self.fixed_target_m is not None:
+                return float(self.fixed_target_m)
+            return float(self.np_random.uniform(0.010, 0.060))
+        if "target_backbone_m" in options:
+            t = np.asarray(options["target_backbone_m"], dtype=float)
+            if t.shape != (self.config.n_modules + 1, 3):
+                raise ValueError(f"env: expected target_backbone_m of shape {(self.config.n_modules + 1, 3)}, got {t.shape}")
+            return t
+        bend = float(self.np_random.uniform(np.radians(2.0), np.radians(12.0)))
+        tendon = int(self.np_random.integers(0, self.config.tendons.count))
+        return arc_backbone(self.config, bend, 2 * np.pi * tendon / self.config.tendons.count)
+
+    def _observation(self) -> dict:
+        e = self._estimate
+        reach = self.config.n_modules * self.config.pivot_spacing_m
+        obs = {
+            "backbone_m": np.clip(e.backbone_W, -reach, reach).astype(np.float32),
+            "directions": np.clip(e.directions_W, -1.0, 1.0).astype(np.float32),
+            "tip_height_m": np.array([np.clip(e.tip_height_m, 0.0, 2 * reach)], dtype=np.float32),
+            "spool_rad": np.clip(self._spool - self.spool_reference_rad, -1e3, 1e3).astype(np.float32),
+            "time_s": np.array([max(0.0, e.t_s - getattr(self, "t0_s", e.t_s))], dtype=np.float32),
+        }
+        if self.task == "height":
+            obs["target_height_m"] = np.array([self.target if hasattr(self, "target") else 0.0], dtype=np.float32)
+        else:
+            target = self.target if hasattr(self, "target") else np.zeros((self.config.n_modules + 1, 3))
+            obs["target_backbone_m"] = np.clip(target, -reach, reach).astype(np.float32)
+        return obs
+
+    def _reward(self) -> float:
+        e = self._estimate
+        if self.task == "height":
+            return float(height_reward(e.tip_height_m, self.target))
+        return shape_reward(e.backbone_W, self.target)
+
+    def _safety(self, dt_s: float, fault: str | None) -> tuple[bool, str | None]:
+        if fault is not None:
+            return True, f"plant fault: {fault}"
+        u = np.vstack([[0.0, 0.0, -1.0], self._estimate.directions_W])
+        bends = np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1.0, 1.0))
+        # a joint "at its limit": within 1 deg of the per-axis stop (a diagonal bend reaches further)
+        at_limit = bends >= self.config.bend_limit_rad - np.radians(1.0)
+        self._at_limit_s = np.where(at_limit, self._at_limit_s + dt_s, 0.0)
+        if np.any(self._at_limit_s > self.limit_hold_s):
+            return True, f"joint at its bend limit for over {self.limit_hold_s} s"
+        tension = getattr(self.plant, "tendon_tension_N", None)
+        if tension is not None and np.max(tension()) > self.max_tension_N:
+            return True, f"tendon tension over {self.max_tension_N} N"
+        return False, None
+
+    def _info(self) -> dict:
+        e = self._estimate
+        info: dict[str, Any] = {"t_s": e.t_s, "health": e.health.copy(), "mag_fix_age_s": e.mag_fix_age_s.copy()}
+        if self._truth is not None:  # sim only
+            L = self.config.pivot_spacing_m
+            info["true_tip_height_m"] = float(self._truth.tip_height_m(L))
+            info["true_backbone_m"] = self._truth.backbone_W.copy()
+            info["tendon_tension_N"] = self._truth.tendon_tension_N.copy()
+        return info
+
+    # --- rendering -------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            return None
+        import matplotlib
+
+        if self.render_mode == "rgb_array":
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            fig = Figure(figsize=(4, 4), dpi=80)
+            FigureCanvasAgg(fig)
+        else:
+            import matplotlib.pyplot as plt
+
+            if self._fig is None:
+                self._fig = plt.figure(figsize=(4, 4))
+            fig = self._fig
+            fig.clf()
+        ax = fig.add_subplot(projection="3d")
+        self._draw(ax)
+        if self.render_mode == "rgb_array":
+            fig.canvas.draw()
+            return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        matplotlib.pyplot.pause(0.001)
+        return None
+
+    def _draw(self, ax) -> None:
+        reach = self.config.n_modules * self.config.pivot_spacing_m
+        p = self._estimate.backbone_W
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], "o-", color="tab:orange", label="estimate")
+        if self._truth is not None:
+            t = self._truth.backbone_W
+            ax.plot(t[:, 0], t[:, 1], t[:, 2], "-", color="black", label="truth")
+        if self.task == "shape":
+            ax.plot(self.target[:, 0], self.target[:, 1], self.target[:, 2], "--", color="tab:blue", label="target")
+        ax.set_xlim(-reach, reach)
+        ax.set_ylim(-reach, reach)
+        ax.set_zlim(-reach, 0.2 * reach)
+        ax.set_title(f"t = {self._estimate.t_s - self.t0_s:.1f} s, h = {1e3 * self._estimate.tip_height_m:.1f} mm")
+        ax.legend(loc="upper right", fontsize=7)
+
+    def close(self) -> None:
+        if self._fig is not None:
+            import matplotlib.pyplot as plt
+
+            plt.close(self._fig)
+            self._fig = None
