@@ -12,8 +12,8 @@ robot hangs straight (its first 0.5 s), then ``settle_s`` at zero command;
 the median spool position over the settle is the reference (spool_rad = 0
 there, and the PID never unwinds past it).
 
-Safety (``terminated``): a joint estimated at its bend limit for longer than
-``limit_hold_s``, a tendon over ``max_tension_N`` (sim: the physics; a real
+Safety (``terminated``): a joint estimated pressed into its stop (past its
+bend limit by STOP_MARGIN_DEG) for longer than ``limit_hold_s``, a tendon over ``max_tension_N`` (sim: the physics; a real
 plant reports its own faults), or a plant fault. Time limits come from the
 TimeLimit wrapper (``max_episode_steps`` at registration).
 """
@@ -33,6 +33,10 @@ from plants.robot import RobotConfig
 TASKS = ("height", "shape")
 #: the reward's error scale: an error of this size costs 1 per step
 REWARD_SCALE_M = 0.010
+#: a joint this far past its bend limit is pressed into its stop
+STOP_MARGIN_DEG = 2.5
+#: the observation's clock saturates here (a day)
+MAX_TIME_S = 86400.0
 
 
 def height_reward(achieved_m: float | np.ndarray, desired_m: float | np.ndarray) -> float | np.ndarray:
@@ -71,6 +75,7 @@ class TendonRobotEnv(gym.Env):
     active_tendons : the servos with torque on (None: all); the others are torque-off, their tendons
         pay out freely and their entries of the action are ignored. The height task uses one tendon,
         chosen before the trial (the paper); holding an antagonist would buckle the chain into a zig-zag.
+    record_sink : called with every measurement record the plant emits (e.g. a RecordingWriter's write)
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 16}
@@ -78,8 +83,8 @@ class TendonRobotEnv(gym.Env):
     def __init__(self, task: str = "height", *, config: RobotConfig | None = None, n_modules: int | None = None,
                  plant: Any = "sim", observer: Any = "fused", joint_model=None, calibration=None,
                  target_height_m: float | None = 0.040, robot_seed: int = 0, settle_s: float = 2.0,
-                 limit_hold_s: float = 3.0, max_tension_N: float = 40.0, active_tendons: tuple[int, ...] | None = None,
-                 render_mode: str | None = None) -> None:
+                 limit_hold_s: float = 5.0, max_tension_N: float = 40.0, active_tendons: tuple[int, ...] | None = None,
+                 render_mode: str | None = None, record_sink=None) -> None:
         if task not in TASKS:
             raise ValueError(f"env: expected task one of {', '.join(TASKS)}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -93,6 +98,7 @@ class TendonRobotEnv(gym.Env):
         self.limit_hold_s, self.max_tension_N = limit_hold_s, max_tension_N
         self.fixed_target_m = target_height_m
         self._plant_spec, self._observer_spec = plant, observer
+        self.record_sink = record_sink
         self._joint_model, self._calibration = joint_model, calibration
         self.plant = None
         self.observer = None
@@ -110,7 +116,7 @@ class TendonRobotEnv(gym.Env):
             "directions": spaces.Box(-1.0, 1.0, shape=(n, 3), dtype=np.float32),
             "tip_height_m": spaces.Box(0.0, 2 * reach, shape=(1,), dtype=np.float32),
             "spool_rad": spaces.Box(-1e3, 1e3, shape=(k,), dtype=np.float32),
-            "time_s": spaces.Box(0.0, np.inf, shape=(1,), dtype=np.float32),
+            "time_s": spaces.Box(0.0, MAX_TIME_S, shape=(1,), dtype=np.float32),
         }
         if task == "height":
             obs["target_height_m"] = spaces.Box(0.0, 2 * reach, shape=(1,), dtype=np.float32)
@@ -211,6 +217,8 @@ class TendonRobotEnv(gym.Env):
         """One attitude frame of records through the observer (until it gives an estimate)."""
         while True:
             for r in self.plant.next_frame():
+                if self.record_sink is not None:
+                    self.record_sink(r)
                 if isinstance(r, SpoolState):
                     self._spool = np.asarray(r.position_rad, dtype=float)
                 elif isinstance(r, GroundTruth):
@@ -245,7 +253,7 @@ class TendonRobotEnv(gym.Env):
             "directions": np.clip(e.directions_W, -1.0, 1.0).astype(np.float32),
             "tip_height_m": np.array([np.clip(e.tip_height_m, 0.0, 2 * reach)], dtype=np.float32),
             "spool_rad": np.clip(self._spool - self.spool_reference_rad, -1e3, 1e3).astype(np.float32),
-            "time_s": np.array([max(0.0, e.t_s - getattr(self, "t0_s", e.t_s))], dtype=np.float32),
+            "time_s": np.array([np.clip(e.t_s - getattr(self, "t0_s", e.t_s), 0.0, MAX_TIME_S)], dtype=np.float32),
         }
         if self.task == "height":
             obs["target_height_m"] = np.array([self.target if hasattr(self, "target") else 0.0], dtype=np.float32)
@@ -265,11 +273,12 @@ class TendonRobotEnv(gym.Env):
             return True, f"plant fault: {fault}"
         u = np.vstack([[0.0, 0.0, -1.0], self._estimate.directions_W])
         bends = np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1.0, 1.0))
-        # a joint "at its limit": within 1 deg of the per-axis stop (a diagonal bend reaches further)
-        at_limit = bends >= self.config.bend_limit_rad - np.radians(1.0)
+        # a joint pressed into its stop: past the per-axis limit by the margin the stop only yields under
+        # force (it holds within ~1 deg when merely reached; ~4 deg with the servo stalled)
+        at_limit = bends >= self.config.bend_limit_rad + np.radians(STOP_MARGIN_DEG)
         self._at_limit_s = np.where(at_limit, self._at_limit_s + dt_s, 0.0)
         if np.any(self._at_limit_s > self.limit_hold_s):
-            return True, f"joint at its bend limit for over {self.limit_hold_s} s"
+            return True, f"joint pressed into its stop for over {self.limit_hold_s} s"
         tension = getattr(self.plant, "tendon_tension_N", None)
         if tension is not None and np.max(tension()) > self.max_tension_N:
             return True, f"tendon tension over {self.max_tension_N} N"

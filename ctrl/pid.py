@@ -19,12 +19,15 @@ import numpy as np
 class PIDGains:
     """Gains and limits; SI units (height in m, spool velocity in rad/s).
 
-    Defaults: *estimates* for the simulated 8-module robot (docs/control.md says how they were found).
+    Defaults: chosen on the simulated 8-module robot from a grid over k_p in {30..160},
+    k_i in {20..60}, k_d in {3..60} (height hold, true height; docs/control.md): the largest
+    k_p whose loop stays stable with the 500 g load, k_d small (larger k_d destabilizes the
+    loaded chain's ~1 Hz swing through the estimate's delay).
     """
 
-    kp: float = 60.0                 # rad/s per m of height error
-    ki: float = 40.0                 # rad/s per m s
-    kd: float = 6.0                  # rad/s per m/s
+    kp: float = 80.0                 # rad/s per m of height error
+    ki: float = 20.0                 # rad/s per m s
+    kd: float = 10.0                 # rad/s per m/s
     band_m: float = 0.010            # integrate only while |e| < 10 mm (the paper)
     derivative_tau_s: float = 0.15   # low-pass time constant of h_dot
     v_max_rad_s: float = 3.0         # |v| limit

@@ -36,6 +36,23 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_height_hold(args: argparse.Namespace) -> int:
+    from experiments.height_hold import run
+
+    summary = run(controller=args.controller, plant=args.plant, seconds=args.seconds, target_m=1e-3 * args.target_mm,
+                  seed=args.seed, tendon=args.tendon, out=args.out, progress=not args.json and sys.stderr.isatty())
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for side in ("estimated", "true"):
+        if summary[side] is not None:
+            print(f"{side} height:")
+            _print_summary(summary[side], False)
+    rest = {k: v for k, v in summary.items() if k not in ("estimated", "true")}
+    _print_summary(rest, False)
+    return 0
+
+
 def _cmd_train_joint_model(args: argparse.Namespace) -> int:
     from experiments.train_joint_model import run
 
@@ -83,13 +100,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from estimation.observers import VARIANTS
-    from plants.sim.scenarios import NAMES
+    from plants.sim.scenarios import DRIFT_NAMES, NAMES
 
     p = argparse.ArgumentParser(prog="tdcr", description="Closed-loop control of a magnetic-inertial sensing TDCR.")
     sub = p.add_subparsers(dest="verb", required=True)
 
     s = sub.add_parser("simulate", help="run a scenario on the simulated robot; write a recording and a plot")
-    s.add_argument("--scenario", choices=NAMES, default="3d-curl")
+    s.add_argument("--scenario", choices=NAMES + DRIFT_NAMES, default="3d-curl")
     s.add_argument("--seconds", type=float, default=20.0)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", default="runs/run.mcap", help="recording path (.mcap); the plot goes beside it (.png)")
@@ -132,6 +149,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--robot", help="RobotConfig TOML file")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_evaluate)
+
+    h = sub.add_parser("height-hold", help="the paper's closed-loop height hold: 40 mm, a 500 g load at 24 s")
+    h.add_argument("--controller", default="pid", choices=("pid", "mpc"))
+    h.add_argument("--plant", default="sim", choices=("sim",))
+    h.add_argument("--seconds", type=float, default=40.0, help="control time (at least 40 s)")
+    h.add_argument("--target-mm", type=float, default=40.0)
+    h.add_argument("--tendon", type=int, default=0, help="the tendon chosen before the trial")
+    h.add_argument("--seed", type=int, default=0)
+    h.add_argument("--out", default="runs/height-hold.mcap", help="recording; the figure goes beside it (.png)")
+    h.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    h.set_defaults(func=_cmd_height_hold)
 
     b = sub.add_parser("bench", help="run benchmarks (all, or those named)")
     b.add_argument("names", nargs="*")

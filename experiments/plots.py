@@ -90,3 +90,31 @@ def plot_evaluation(path: str | Path, trials: dict) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_height_hold(path: str | Path, t_s: np.ndarray, h_est_m: np.ndarray, h_true_m: np.ndarray,
+                     v_rad_s: np.ndarray, target_m: float, load_at_s: float | None, *, title: str = "") -> Path:
+    """Like the paper's Fig. 6(b)(iii): target, estimated and true tip height over time, the load marked,
+    with the spool velocity below."""
+    plt = _pyplot()
+    fig, (ax_h, ax_v) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, height_ratios=[3, 1], constrained_layout=True)
+    ax_h.axhline(1e3 * target_m, color="gray", ls="--", lw=1, label="target")
+    ax_h.fill_between(t_s, 1e3 * target_m - 2, 1e3 * target_m + 2, color="gray", alpha=0.15, label="+-2 mm")
+    ax_h.plot(t_s, 1e3 * h_est_m, color="tab:orange", label="estimated (fused)")
+    if np.all(np.isfinite(h_true_m)):
+        ax_h.plot(t_s, 1e3 * h_true_m, color="black", lw=1, label="true")
+    for ax in (ax_h, ax_v):
+        if load_at_s is not None:
+            ax.axvline(load_at_s, color="tab:red", lw=1, ls=":")
+    if load_at_s is not None:
+        ax_h.annotate("500 g load", (load_at_s, 1e3 * target_m), xytext=(4, -30), textcoords="offset points",
+                      color="tab:red", fontsize=8)
+    ax_h.set(ylabel="tip height above straight (mm)", title=title or "height hold")
+    ax_h.legend(loc="lower right", fontsize=8)
+    ax_v.plot(t_s, v_rad_s, color="tab:blue")
+    ax_v.set(xlabel="time (s)", ylabel="spool velocity (rad/s)")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -163,10 +163,16 @@ class RobotConfig:
       I = pi d^4/64) bending over an effective ~6.5 mm: EI/l ~ 0.12 N m/rad.
     * ``bend_limit_rad``: where the hourglass stop engages, per hinge axis (x
       and y), so a diagonal bend reaches sqrt(2) x 30 deg. The stop is a stiff
-      soft constraint: it holds within ~1 deg in the scenarios and yields
-      ~4 deg with every joint on its stop and the servo stalled at 30 N.
-    * ``joint_damping_Nms_per_rad``: TPU loss factor ~0.3 around the module's
-      first mode (k = 0.12 N m/rad, I ~ 2e-5 kg m^2): c = 2 zeta sqrt(k I) ~ 1e-3.
+      soft constraint: in the scenarios the tip module chatters on it by up to
+      ~3 deg at a curl's peak, and it yields ~4 deg with every joint on its
+      stop and the servo stalled at 30 N.
+    * ``joint_damping_Nms_per_rad``: TPU is hysteretic, loss factor eta ~ 0.3:
+      its equivalent viscous damping c = eta k / omega falls with frequency.
+      Taken at the modes that matter for control, the chain swinging with the
+      500 g tip load (~0.4 Hz, omega ~ 2.5 rad/s): c = 0.3 x 0.12 / 2.5 ~ 0.015.
+      (At the module's own first mode, omega = sqrt(k / I) ~ 77 rad/s, the same
+      material gives ~5e-4, the value used before: with it the loaded chain
+      rang for tens of seconds, which the paper's recovery in 5 s rules out.)
     """
 
     n_modules: int = field(default=9, metadata=bounds(1, 64))
@@ -180,7 +186,7 @@ class RobotConfig:
     bend_limit_rad: float = field(default=30.0 * DEG, metadata=bounds(1.0 * DEG, 80.0 * DEG, unit="rad"))
     module_mass_kg: float = field(default=0.020, metadata=bounds(1e-4, 10.0, unit="kg"))
     joint_stiffness_Nm_per_rad: float = field(default=0.12, metadata=bounds(1e-4, 100.0, unit="N m/rad"))
-    joint_damping_Nms_per_rad: float = field(default=0.001, metadata=bounds(0.0, 10.0, unit="N m s/rad"))
+    joint_damping_Nms_per_rad: float = field(default=0.015, metadata=bounds(0.0, 10.0, unit="N m s/rad"))
     tip_load_kg: float = field(default=0.5, metadata=bounds(0.0, 20.0, unit="kg"))
     # board -> magnetometer chip, in the board frame (estimate: chip beside the IMU)
     mag_chip_offset_m: tuple[float, float, float] = field(default=(0.003, -0.002, 0.0), metadata=bounds(-0.02, 0.02, unit="m"))

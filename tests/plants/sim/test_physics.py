@@ -129,7 +129,9 @@ def test_thirty_minutes_at_the_defaults_stay_finite_and_within_limits(config):
 
     sc = scenarios.build("3d-curl", config, seed=11)
     plant = sc.make_plant(config, seed=11, truth_rate_hz=10.0)
-    lim = config.bend_limit_rad + np.radians(2.0)
+    # the stop is a soft constraint: the tip module chatters on it by ~2 deg at the curl's peaks, and it
+    # yields ~4 deg under the servo's stall force
+    lim = config.bend_limit_rad + np.radians(4.5)
     worst = 0.0
     for _ in sc.frames(plant, 1800.0):
         q = plant.data.qpos[plant.index.bend_qpos[plant.index.bend_qpos >= 0]]

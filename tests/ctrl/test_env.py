@@ -1,0 +1,89 @@
+"""The Gymnasium environment: the env checker on both ids, vector envs, no truth in observations, safety."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import ctrl  # noqa: F401  (registers the ids)
+from ctrl.env import TendonRobotEnv, arc_backbone, height_reward, shape_reward
+
+
+@pytest.mark.parametrize("env_id", ["tdcr/HeightHold-v0", "tdcr/ShapeHold-v0"])
+def test_env_checker_passes(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    env.close()
+
+
+def test_observation_is_the_observer_output_and_truth_stays_in_info():
+    env = gym.make("tdcr/HeightHold-v0")
+    obs, info = env.reset(seed=3)
+    assert set(obs) == {"backbone_m", "directions", "tip_height_m", "spool_rad", "time_s", "target_height_m"}
+    assert {"true_tip_height_m", "true_backbone_m", "tendon_tension_N"} <= set(info)
+    # hanging straight after the settle: estimate and truth agree, the spool sits at its reference
+    assert abs(obs["tip_height_m"][0] - info["true_tip_height_m"]) < 0.003
+    np.testing.assert_allclose(obs["spool_rad"], 0.0, atol=0.05)
+    # pulling the active tendon raises the tip, and the reward follows the height error
+    for _ in range(30):
+        obs, reward, terminated, truncated, info = env.step(np.array([2.0, 0.0, 0.0, 0.0], dtype=np.float32))
+    assert obs["tip_height_m"][0] > 0.005 and not terminated
+    assert reward == pytest.approx(float(height_reward(obs["tip_height_m"][0], 0.040)), abs=1e-4)
+    # the same seed gives the same episode
+    a, _ = env.reset(seed=3)
+    b, _ = env.reset(seed=3)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k])
+    env.close()
+
+
+def test_rewards_are_pure_functions_of_achieved_and_desired():
+    assert height_reward(0.03, 0.04) == pytest.approx(-1.0)
+    np.testing.assert_allclose(height_reward(np.array([0.04, 0.05]), 0.04), [0.0, -1.0])
+    from plants.robot import RobotConfig
+
+    cfg = RobotConfig()
+    target = arc_backbone(cfg, np.radians(5.0), 0.0)
+    assert shape_reward(target, target) == 0.0
+    shifted = target + np.array([0.0, 0.01, 0.0])
+    assert shape_reward(shifted, target) == pytest.approx(-1.0)
+    # a constant-curvature target: every joint turned by the same angle, in its plane
+    u = np.diff(target, axis=0)
+    cosines = np.sum(u[1:] * u[:-1], axis=1) / cfg.pivot_spacing_m**2
+    np.testing.assert_allclose(cosines, np.cos(np.radians(5.0)))
+    np.testing.assert_allclose(target[:, 1], 0.0, atol=1e-15)
+
+
+def test_over_tension_terminates_with_its_reason():
+    env = TendonRobotEnv("height", n_modules=4, active_tendons=(0,), max_tension_N=1.0, observer="quaternion")
+    env.reset(seed=0)
+    for _ in range(200):
+        _, _, terminated, _, info = env.step(np.array([3.0, 0, 0, 0], dtype=np.float32))
+        if terminated:
+            break
+    assert terminated and "tension" in info["terminated_because"]
+
+
+def test_bad_arguments_and_actions_are_rejected():
+    with pytest.raises(ValueError, match="expected task one of height, shape"):
+        TendonRobotEnv("reach")
+    with pytest.raises(ValueError, match="expected active tendons among 0..3"):
+        TendonRobotEnv(active_tendons=(5,))
+    with pytest.raises(ValueError, match="the hardware plant is not built yet"):
+        TendonRobotEnv(plant="robot", observer="quaternion", n_modules=2).reset(seed=0)
+    env = TendonRobotEnv(n_modules=2, observer="quaternion")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"expected a finite action of shape \(4,\)"):
+        env.step(np.zeros(3))
+
+
+@pytest.mark.parametrize("vector_cls", [gym.vector.SyncVectorEnv, gym.vector.AsyncVectorEnv])
+def test_vector_envs_step_in_lockstep(vector_cls):
+    envs = vector_cls([lambda: gym.make("tdcr/HeightHold-v0") for _ in range(2)])
+    obs, info = envs.reset(seed=[1, 2])
+    assert obs["backbone_m"].shape == (2, 9, 3)
+    for _ in range(5):
+        obs, reward, terminated, truncated, info = envs.step(np.tile([1.0, 0, 0, 0], (2, 1)).astype(np.float32))
+    assert reward.shape == (2,) and obs["tip_height_m"].shape == (2, 1)
+    assert not np.any(terminated)
+    envs.close()

@@ -1,0 +1,39 @@
+"""tdcr height-hold: the paper's protocol closed through the fused estimate on the simulated robot."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def test_pid_reaches_holds_and_recovers_from_the_load(tmp_path):
+    out = tmp_path / "hh.mcap"
+    proc = subprocess.run([sys.executable, "-m", "experiments.cli", "height-hold", "--controller", "pid",
+                           "--out", str(out), "--json"], capture_output=True, text=True, check=True)
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    est, true = r["estimated"], r["true"]
+    assert not r["terminated"] and r["initial_height_mm"] < 5.0
+    # reaches 40 mm, holds within +-2 mm of the true height, recovers from the 500 g load (on the estimate)
+    assert true["time_to_target_s"] is not None and true["settling_time_s"] is not None
+    assert abs(true["hold_mean_mm"] - 40.0) + 2 * true["hold_std_mm"] < 2.0
+    assert est["load_min_mm"] < 35.0                      # the load really pulled the tip down
+    assert est["recovery_time_s"] is not None and abs(est["steady_state_error_mm"]) < 1.0
+    # the true tip sits above the estimate under load (axial compression), by a few mm
+    assert 0.0 < true["steady_state_mm"] - est["steady_state_mm"] < 6.0
+    assert out.exists() and out.with_suffix(".png").stat().st_size > 10_000
+    from experiments.recording import read_recording
+
+    rec = read_recording(out)
+    assert rec.complete and rec.metadata["experiment"] == "height-hold"
+
+
+def test_bad_protocol_arguments_are_rejected():
+    from experiments.height_hold import run
+
+    with pytest.raises(ValueError, match="at least 40 s"):
+        run(seconds=10.0, out=None)
+    with pytest.raises(ValueError, match="hardware plant is not built yet"):
+        run(plant="robot", out=None)
+    with pytest.raises(ValueError, match="expected the load within the trial"):
+        run(load_at_s=50.0, out=None)
