@@ -37,3 +37,18 @@ def test_bad_protocol_arguments_are_rejected():
         run(plant="robot", out=None)
     with pytest.raises(ValueError, match="expected the load within the trial"):
         run(load_at_s=50.0, out=None)
+
+
+def test_mpc_reaches_the_target_faster_than_pid_with_less_overshoot():
+    from ctrl.env import TendonRobotEnv
+    from experiments.height_hold import run
+
+    env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,))
+    pid = run(controller="pid", env=env, out=None)["true"]
+    mpc_run = run(controller="mpc", env=env, out=None)
+    mpc = mpc_run["true"]
+    assert mpc["time_to_target_s"] < pid["time_to_target_s"]
+    assert mpc["overshoot_pct"] < pid["overshoot_pct"]
+    assert mpc["settling_time_s"] is not None and mpc["settling_time_s"] < pid["settling_time_s"]
+    stats = mpc_run["solver"]
+    assert stats["solves"] > 500 and stats["failures"] == 0

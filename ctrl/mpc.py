@@ -1,0 +1,201 @@
+"""Model predictive control of the tip height (casadi), on the reduced model of ``ctrl/height_model.py``.
+
+Each step solves one QP over a horizon of H frames (qpOASES through casadi's
+Opti, warm-started from the previous solution shifted by one step):
+
+    s_{k+1} = s_k + dt v_{k-1}   (v_{-1}: the command already sent: one frame of dead time)
+    h_{k+1} = h_k + a (g(s_bar_{k+1}) + G_k (s_{k+1} - s_bar_{k+1}) + d - h_k),  a = dt / (tau + dt)
+
+with s_bar the previous plan's spool trajectory (g linearized along it), d
+the map's offset (a disturbance estimate, d <- d + beta (h - h_pred)), and
+
+    min  sum q (h_k - h*)^2 + r v_k^2 + r_d (v_k - v_{k-1})^2 + w e_k^2 + w_1 e_k
+    s.t. |v_k| <= v_max, |v_k - v_{k-1}| <= a_max dt, s_k >= 0 (no unwinding past neutral),
+         h_k <= h* + overshoot_m + e_k, e_k >= 0 (a soft ceiling: the slack e).
+
+A solve that fails, or takes longer than ``budget_s``, is replaced by a safe
+command (the previous command decayed toward zero, never unwinding past
+neutral) and counted in ``stats``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import time
+
+import numpy as np
+
+from plants.robot import RobotConfig
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence the C library's stdout (qpOASES prints its licence banner on its first solve)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def frame_period_s(config: RobotConfig) -> float:
+    """The mean attitude-frame period: one sweep of all boards, stretched by the coil bursts (paper, Acquisition)."""
+    b = config.bus
+    return config.n_boards * (b.block_s + b.block_gap_s) / (1.0 - b.coil_on_s / b.pair_period_s)
+
+
+class HeightMPC:
+    """Tip-height MPC on one tendon (the Policy protocol: ``reset``, ``act``).
+
+    Parameters
+    ----------
+    config : the robot
+    tendon : the tendon chosen before the trial
+    target_m : h*
+    height_map : the reduced model (identified from the simulated robot when None)
+    horizon : H, frames
+    dt_s : the control period (one attitude frame)
+    budget_s : the time a solve may take before its result is discarded
+    """
+
+    def __init__(self, config: RobotConfig, *, tendon: int = 0, target_m: float = 0.040, height_map=None,
+                 horizon: int = 20, dt_s: float | None = None, q: float = 1.0 / 0.005**2, r: float = 1e-3,
+                 r_d: float = 1.0, overshoot_m: float = 0.0005, beta: float = 0.3, budget_s: float = 0.040,
+                 robot_seed: int = 0) -> None:
+        if not 0 <= tendon < config.tendons.count:
+            raise ValueError(f"MPC: expected a tendon index in 0..{config.tendons.count - 1}, got {tendon}")
+        if horizon < 2:
+            raise ValueError(f"MPC: expected a horizon of at least 2 steps, got {horizon}")
+        if height_map is None:
+            from ctrl.height_model import identify_height_map
+
+            height_map = identify_height_map(config, tendon=tendon, robot_seed=robot_seed)
+        self.config, self.tendon, self.target_m, self.map = config, tendon, target_m, height_map
+        self.n_tendons = config.tendons.count
+        self.H = horizon
+        self.dt = dt_s if dt_s is not None else frame_period_s(config)
+        self.v_max = config.spool.velocity_limit_rad_s
+        self.a_max = config.spool.acceleration_limit_rad_s2
+        self.beta, self.budget_s = beta, budget_s
+        self._solver = self._build(q, r, r_d, overshoot_m)
+        self.reset()
+
+    def _build(self, q: float, r: float, r_d: float, overshoot_m: float):
+        import casadi as ca
+
+        H, dt = self.H, self.dt
+        a = dt / (self.map.lag_s + dt)
+        opti = ca.Opti("conic")
+        v = opti.variable(H)
+        s = opti.variable(H + 1)
+        h = opti.variable(H + 1)
+        e = opti.variable(H)
+        p_s0, p_h0, p_v0 = opti.parameter(), opti.parameter(), opti.parameter()
+        p_g, p_G, p_sbar = opti.parameter(H), opti.parameter(H), opti.parameter(H)
+        p_d, p_target = opti.parameter(), opti.parameter()
+        opti.subject_to(s[0] == p_s0)
+        opti.subject_to(h[0] == p_h0)
+        cost = 0
+        for k in range(H):
+            # one frame of dead time: the command sent now acts from the next frame on
+            applied = p_v0 if k == 0 else v[k - 1]
+            opti.subject_to(s[k + 1] == s[k] + dt * applied)
+            h_ss = p_g[k] + p_G[k] * (s[k + 1] - p_sbar[k]) + p_d
+            opti.subject_to(h[k + 1] == h[k] + a * (h_ss - h[k]))
+            prev = p_v0 if k == 0 else v[k - 1]
+            opti.subject_to(opti.bounded(-self.a_max * dt, v[k] - prev, self.a_max * dt))
+            opti.subject_to(h[k + 1] <= p_target + overshoot_m + e[k])
+            cost += q * (h[k + 1] - p_target) ** 2 + r * v[k] ** 2 + r_d * (v[k] - prev) ** 2
+            cost += 1e6 * e[k] ** 2 + 1e4 * e[k]
+        opti.subject_to(opti.bounded(-self.v_max, v, self.v_max))
+        opti.subject_to(s[1:] >= 0.0)
+        opti.subject_to(e >= 0.0)
+        opti.minimize(cost)
+        opti.solver("qpoases", {"printLevel": "none", "error_on_fail": False, "sparse": True})
+        self._opti_vars = (v, s, h, e)
+        return opti.to_function("height_mpc", [p_s0, p_h0, p_v0, p_g, p_G, p_sbar, p_d, p_target, v, s, h, e],
+                                [v, s, h, e])
+
+    def reset(self) -> None:
+        self.d_m = None
+        self.v_rad_s = 0.0
+        self._plan_v = np.zeros(self.H)
+        self._plan_s: np.ndarray | None = None
+        self._pred_h: float | None = None
+        self.solve_ms: list[float] = []
+        self.failures = 0
+        self.overruns = 0
+
+    @property
+    def stats(self) -> dict:
+        t = np.array(self.solve_ms) if self.solve_ms else np.zeros(1)
+        return {"solves": len(self.solve_ms), "failures": self.failures, "overruns": self.overruns,
+                "solve_ms_median": round(float(np.median(t)), 3), "solve_ms_p99": round(float(np.percentile(t, 99)), 3)}
+
+    def command(self, h_m: float, spool_rad: float) -> float:
+        """The spool velocity for a measured height and spool position (relative to the reference)."""
+        if not (np.isfinite(h_m) and np.isfinite(spool_rad)):
+            raise ValueError(f"MPC: expected a finite height and spool position, got {h_m!r} and {spool_rad!r}")
+        g_now = float(self.map.height(spool_rad))
+        if self.d_m is None:
+            self.d_m = h_m - g_now
+        elif self._pred_h is not None:
+            self.d_m += self.beta * (h_m - self._pred_h)
+        if self._plan_s is None:
+            self._plan_s = np.full(self.H + 1, spool_rad)
+        s_bar = np.concatenate([self._plan_s[2:], [self._plan_s[-1]]])  # the previous plan, one step on
+        s_bar = np.maximum(s_bar, 0.0)
+        v0 = np.concatenate([self._plan_v[1:], [self._plan_v[-1]]])
+        s_init = spool_rad + self.dt * np.concatenate([[0.0], np.cumsum(np.concatenate([[self.v_rad_s], v0[:-1]]))])
+        t0 = time.perf_counter()
+        ok = True
+        try:
+            quiet = _quiet_stdout() if not self.solve_ms else contextlib.nullcontext()
+            with quiet:
+                v, s, h, _ = self._solver(spool_rad, h_m, self.v_rad_s, self.map.height(s_bar), self.map.slope(s_bar),
+                                          s_bar, self.d_m, self.target_m, v0, s_init, np.full(self.H + 1, h_m),
+                                          np.zeros(self.H))
+            ok = bool(self._solver.stats().get("success", True))
+            v, s, h = (np.asarray(x).reshape(-1) for x in (v, s, h))
+            ok = ok and np.all(np.isfinite(v))
+        except RuntimeError:
+            ok = False
+        elapsed = time.perf_counter() - t0
+        self.solve_ms.append(1e3 * elapsed)
+        if ok and elapsed <= self.budget_s:
+            self._plan_v, self._plan_s = v, s
+            cmd = float(v[0])
+            self._pred_h = float(h[1])
+        else:
+            self.failures += not ok
+            self.overruns += ok and elapsed > self.budget_s
+            cmd = self._safe(spool_rad)
+            self._plan_v = np.full(self.H, cmd)
+            self._plan_s = np.full(self.H + 1, spool_rad)
+            self._pred_h = None
+        cmd = float(np.clip(cmd, -self.v_max, self.v_max))
+        if spool_rad <= 0.0 and cmd < 0.0:  # the guard the QP holds up to its tolerance
+            cmd = 0.0
+        self.v_rad_s = cmd
+        return cmd
+
+    def _safe(self, spool_rad: float) -> float:
+        """Decay the last command toward zero within the acceleration limit; never unwind past neutral."""
+        step = self.a_max * self.dt
+        v = float(np.sign(self.v_rad_s) * max(0.0, abs(self.v_rad_s) - step))
+        return 0.0 if (spool_rad <= 0.0 and v < 0) else v
+
+    def act(self, observation: dict) -> np.ndarray:
+        """The action for an env observation (``tip_height_m``, ``spool_rad``, ``target_height_m``)."""
+        self.target_m = float(np.asarray(observation["target_height_m"]).reshape(-1)[0])
+        v = self.command(float(np.asarray(observation["tip_height_m"]).reshape(-1)[0]),
+                         float(np.asarray(observation["spool_rad"])[self.tendon]))
+        action = np.zeros(self.n_tendons, dtype=np.float32)
+        action[self.tendon] = v
+        return action

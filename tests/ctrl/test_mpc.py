@@ -1,0 +1,84 @@
+"""The tip-height MPC on its own model: constraints hold, the target is reached without overshoot, and a
+failed or late solve falls back to a safe command that is counted."""
+
+import numpy as np
+import pytest
+
+from ctrl.height_model import HeightMap
+from ctrl.mpc import HeightMPC, frame_period_s
+from plants.robot import RobotConfig
+
+CFG = RobotConfig(n_modules=8)
+GRID = np.linspace(0.0, 6.0, 31)
+MAP = HeightMap(GRID, 0.004 * GRID**2, lag_s=0.05)   # slack-like flat start, then steepening
+
+
+def model_plant(mpc, steps, h0=0.0, s0=0.0, offset=0.0):
+    """The MPC's own model as the plant: one frame of dead time, the lag, a constant offset."""
+    dt, a = mpc.dt, mpc.dt / (MAP.lag_s + mpc.dt)
+    h, s, v_sent, hs, vs = h0, s0, 0.0, [], []
+    for _ in range(steps):
+        v = mpc.command(h, s)
+        s += dt * v_sent                 # the command sent last frame acts now
+        h += a * (float(MAP.height(s)) + offset - h)
+        v_sent = v
+        hs.append(h)
+        vs.append(v)
+    return np.array(hs), np.array(vs)
+
+
+def test_frame_period_is_the_papers():
+    assert frame_period_s(RobotConfig()) == pytest.approx(0.060, abs=1e-3)     # 16.7 Hz at N = 9
+    assert frame_period_s(CFG) == pytest.approx(0.054, abs=1e-3)
+
+
+def test_reaches_the_target_on_its_model_without_overshoot_within_the_limits():
+    mpc = HeightMPC(CFG, target_m=0.040, height_map=MAP)
+    h, v = model_plant(mpc, 120)
+    s_needed = np.sqrt(0.040 / 0.004)
+    assert h.max() < 0.040 + 0.0006                                   # the soft ceiling: 0.5 mm
+    assert abs(h[-1] - 0.040) < 2e-4
+    reach = np.argmax(h > 0.038) * mpc.dt
+    assert s_needed / mpc.v_max < reach < s_needed / mpc.v_max + 1.5  # near the velocity limit
+    assert np.all(np.abs(v) <= mpc.v_max + 1e-6)
+    assert np.all(np.abs(np.diff(np.concatenate([[0.0], v]))) <= mpc.a_max * mpc.dt + 1e-6)
+    assert mpc.stats["failures"] == 0 and mpc.stats["solves"] == 120
+
+
+def test_an_offset_like_a_load_is_taken_out_by_the_disturbance_estimate():
+    mpc = HeightMPC(CFG, target_m=0.030, height_map=MAP)
+    h, _ = model_plant(mpc, 200, offset=-0.010)   # the map reads 10 mm high (a load)
+    assert abs(h[-1] - 0.030) < 3e-4
+
+
+def test_never_unwinds_past_neutral():
+    mpc = HeightMPC(CFG, target_m=0.020, height_map=MAP)
+    assert mpc.command(0.050, 0.0) == 0.0     # above target at neutral: it may only wait
+    h, v = model_plant(mpc, 60, h0=0.0, s0=0.0, offset=0.03)
+    assert np.all(v >= -1e-9)
+
+
+def test_late_or_failed_solves_fall_back_to_a_safe_command_and_are_counted():
+    mpc = HeightMPC(CFG, target_m=0.040, height_map=MAP, budget_s=0.0)
+    mpc.v_rad_s = 2.0
+    v = [mpc.command(0.01, 1.0) for _ in range(5)]
+    step = mpc.a_max * mpc.dt
+    np.testing.assert_allclose(v, [max(0.0, 2.0 - step * (k + 1)) for k in range(5)], atol=1e-9)
+    assert mpc.stats["overruns"] == 5 and mpc.stats["failures"] == 0
+
+    mpc = HeightMPC(CFG, target_m=0.040, height_map=MAP)
+
+    def broken(*args):
+        raise RuntimeError("solver crashed")
+
+    mpc._solver = broken
+    assert mpc.command(0.01, 1.0) == 0.0 and mpc.stats["failures"] == 1
+
+
+def test_bad_input_is_rejected():
+    with pytest.raises(ValueError, match="expected a tendon index"):
+        HeightMPC(CFG, tendon=7, height_map=MAP)
+    with pytest.raises(ValueError, match="expected a finite height"):
+        HeightMPC(CFG, height_map=MAP).command(float("nan"), 0.0)
+    with pytest.raises(ValueError, match="increasing spool positions"):
+        HeightMap(np.array([0.0, 1.0, 1.0]), np.zeros(3), 0.1)
