@@ -294,6 +294,13 @@ class TendonRobotEnv(gym.Env):
             info["tendon_tension_N"] = self._truth.tendon_tension_N.copy()
         return info
 
+    def set_tip_load(self, mass_kg: float) -> None:
+        """Hang a tip load of ``mass_kg`` (sim only: on the robot a person hangs it)."""
+        attach = getattr(self.plant, "attach_tip_load", None)
+        if attach is None:
+            raise ValueError("env: expected a simulated plant to set a tip load, got one without attach_tip_load")
+        attach(mass_kg)
+
     # --- rendering -------------------------------------------------------------------
     def render(self):
         if self.render_mode is None:

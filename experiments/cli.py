@@ -53,6 +53,30 @@ def _cmd_height_hold(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from experiments.analyze import run
+
+    result = run(n_modules=args.modules, out_dir=args.out)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    for row in result["operating_points"]:
+        print(f"{row['operating_point']}:")
+        _print_summary({k: v for k, v in row.items() if k != "operating_point"}, False)
+    print("written:", ", ".join(result.get("outputs", [])))
+    return 0
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from ctrl.tuning import tune
+
+    summary = tune(study=args.study, storage=args.storage, trials=args.trials, robots=args.robots,
+                   controller=args.controller, seed=args.seed, out_dir=args.out,
+                   progress=not args.json and sys.stderr.isatty())
+    _print_summary(summary, args.json)
+    return 0
+
+
 def _cmd_train_joint_model(args: argparse.Namespace) -> int:
     from experiments.train_joint_model import run
 
@@ -160,6 +184,24 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--out", default="runs/height-hold.mcap", help="recording; the figure goes beside it (.png)")
     h.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     h.set_defaults(func=_cmd_height_hold)
+
+    a = sub.add_parser("analyze", help="the PID height loop linearized at the hanging and curled operating points")
+    a.add_argument("--modules", type=int, default=8)
+    a.add_argument("--out", default="runs/analyze", help="folder for analysis.png")
+    a.add_argument("--json", action="store_true")
+    a.set_defaults(func=_cmd_analyze)
+
+    t = sub.add_parser("tune", help="optuna study of PID gains (or MPC weights) on simulated robots, height-hold cost")
+    t.add_argument("--study", default="height-hold-pid")
+    t.add_argument("--trials", type=int, default=20, help="trials this worker runs")
+    t.add_argument("--robots", type=int, default=2, help="simulated robots per trial (one process each)")
+    t.add_argument("--controller", default="pid", choices=("pid", "mpc"))
+    t.add_argument("--storage", help="database URL shared by workers (postgresql://user@host/db); "
+                                     "default: a journal file in --out")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", default="runs/tune", help="folder of the local journal file")
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=_cmd_tune)
 
     b = sub.add_parser("bench", help="run benchmarks (all, or those named)")
     b.add_argument("names", nargs="*")

@@ -6,7 +6,7 @@ rejected if the initial height exceeds straight by 5 mm; target 40 mm; a
 500 g tip load attached at 24 s of control (hung on by hand: its weight is
 taken over linearly in ``load_ramp_s``); ``seconds`` (>= 40) of control.
 The controller sees only the fused estimate; the metrics
-(:func:`experiments.step_response.height_hold_metrics`) are computed on both
+(:func:`ctrl.step_response.height_hold_metrics`) are computed on both
 the estimated and the true height. Writes the recording (MCAP) and a figure
 like the paper's Fig. 6(b)(iii).
 """
@@ -18,20 +18,19 @@ from pathlib import Path
 import numpy as np
 
 from experiments.recording import RecordingWriter
-from experiments.step_response import height_hold_metrics
+from ctrl.protocol import HeightHoldProtocol, run_height_hold
+from ctrl.step_response import height_hold_metrics
 from plants.robot import RobotConfig
 
 CONTROLLERS = ("pid", "mpc")
-#: the paper: reject a trial whose initial height exceeds the straight configuration by 5 mm
-REJECT_ABOVE_M = 0.005
 
 
 class TrialRejected(RuntimeError):
     """The robot did not start straight enough for a trial (the paper's rejection rule)."""
 
 
-def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float, gains=None):
-    """The policy ``name`` for this robot (``gains``: a PIDGains, or None for the defaults)."""
+def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float, gains=None, robot_seed: int = 0):
+    """The policy ``name`` for this robot (``gains``: PIDGains for the PID, a dict of HeightMPC weights for MPC)."""
     if name not in CONTROLLERS:
         raise ValueError(f"height hold: expected a controller among {', '.join(CONTROLLERS)}, got {name!r}")
     if name == "pid":
@@ -40,31 +39,32 @@ def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float
         return HeightPID(gains, tendon=tendon, n_tendons=config.tendons.count, target_m=target_m)
     from ctrl.mpc import HeightMPC
 
-    return HeightMPC(config, tendon=tendon, target_m=target_m)
+    return HeightMPC(config, tendon=tendon, target_m=target_m, robot_seed=robot_seed, **(gains or {}))
 
 
 def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, target_m: float = 0.040,
-        load_at_s: float | None = 24.0, load_kg: float = 0.5, load_ramp_s: float = 0.5, tendon: int = 0, n_modules: int = 8, seed: int = 0,
-        robot_seed: int = 0, gains=None, out: str | Path | None = "runs/height-hold.mcap", plot: bool = True,
-        progress: bool = False, env=None) -> dict:
+        load_at_s: float | None = 24.0, load_kg: float = 0.5, load_ramp_s: float = 0.5, tendon: int = 0,
+        n_modules: int = 8, seed: int = 0, robot_seed: int = 0, gains=None,
+        out: str | Path | None = "runs/height-hold.mcap", plot: bool = True, progress: bool = False, env=None) -> dict:
     """Run one trial; return {"estimated": metrics, "true": metrics, ...} (units in the key names).
 
-    ``env``: an existing TendonRobotEnv to reuse (the tuner's workers do); otherwise one is made.
+    ``env``: an existing TendonRobotEnv to reuse; otherwise one is made.
     """
     if plant != "sim":
         raise ValueError(f"height hold: expected plant 'sim', got {plant!r} (the hardware plant is not built yet)")
-    if not np.isfinite(seconds) or seconds < 40.0:
-        raise ValueError(f"height hold: expected at least 40 s of control (the paper's protocol), got {seconds!r}")
-    if load_at_s is not None and not 0 < load_at_s < seconds:
-        raise ValueError(f"height hold: expected the load within the trial (0..{seconds} s), got {load_at_s!r}")
+    protocol = HeightHoldProtocol(target_m=target_m, seconds=seconds, load_at_s=load_at_s, load_kg=load_kg,
+                                  load_ramp_s=load_ramp_s)
+    import gymnasium as gym
+
     from ctrl.env import TendonRobotEnv
 
-    writer = None
-    out_path = Path(out) if out is not None else None
     if env is None:
         env = TendonRobotEnv("height", n_modules=n_modules, target_height_m=target_m, robot_seed=robot_seed,
                              active_tendons=(tendon,))
     config = env.config
+    policy = make_controller(controller, config, tendon, target_m, gains, robot_seed=env.robot_seed)
+    out_path = Path(out) if out is not None else None
+    writer = None
     if out_path is not None:
         out_path.parent.mkdir(parents=True, exist_ok=True)
         writer = RecordingWriter(out_path, {"experiment": "height-hold", "controller": controller, "seed": seed,
@@ -72,48 +72,31 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
                                             "target_height_m": target_m, "load_at_s": load_at_s})
         env.record_sink = writer.write
     bar = None
-    try:
-        obs, info = env.reset(seed=seed, options={"target_height_m": target_m})
-        h0_m = float(obs["tip_height_m"][0])
-        if h0_m > REJECT_ABOVE_M:
-            raise TrialRejected(f"height hold: expected the initial height within {1e3 * REJECT_ABOVE_M:.0f} mm of "
-                                f"straight, got {1e3 * h0_m:.1f} mm (trial rejected)")
-        policy = make_controller(controller, config, tendon, target_m, gains)
-        policy.reset()
-        if progress:
-            from tqdm import tqdm
+    if progress:
+        from tqdm import tqdm
 
-            bar = tqdm(total=round(seconds, 1), unit="s", desc=f"height hold ({controller})", leave=False)
-        rows = []
-        t = 0.0
-        while t < seconds:
-            action = policy.act(obs)
-            obs, _, terminated, _, info = env.step(action)
-            t = float(obs["time_s"][0])
-            if load_at_s is not None and t >= load_at_s and env.plant.tip_load_kg < load_kg:
-                share = 1.0 if load_ramp_s <= 0 else min(1.0, (t - load_at_s) / load_ramp_s)
-                env.plant.attach_tip_load(max(share * load_kg, 1e-3))
-            rows.append((t, float(obs["tip_height_m"][0]), info.get("true_tip_height_m", np.nan),
-                         float(action[tendon]), float(obs["spool_rad"][tendon])))
-            if bar is not None:
-                bar.update(round(t, 1) - bar.n)
-            if terminated:
-                break
+        bar = tqdm(total=round(seconds, 1), unit="s", desc=f"height hold ({controller})", leave=False)
+    envs = gym.vector.SyncVectorEnv([lambda: env], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    try:
+        (trace,) = run_height_hold(envs, [policy], protocol, seed=seed, tendon=tendon,
+                                   progress=(lambda t: bar.update(round(t, 1) - bar.n)) if bar else None)
     finally:
         if bar is not None:
             bar.close()
         if writer is not None:
             writer.close()
             env.record_sink = None
-    data = np.array(rows)
-    t_s, h_est, h_true, v, spool = data.T
+    if trace.rejected:
+        raise TrialRejected(f"height hold: expected the initial height within {1e3 * protocol.reject_above_m:.0f} mm "
+                            f"of straight, got {1e3 * trace.initial_height_m:.1f} mm (trial rejected)")
     result = {
         "controller": controller, "plant": plant, "seed": seed, "n_modules": config.n_modules, "tendon": tendon,
         "target_mm": 1e3 * target_m, "load_at_s": load_at_s, "load_kg": load_kg,
-        "initial_height_mm": round(1e3 * h0_m, 3), "seconds": round(float(t_s[-1]), 3),
-        "terminated": bool(terminated), "terminated_because": info.get("terminated_because"),
-        "estimated": height_hold_metrics(t_s, h_est, target_m, load_at_s),
-        "true": height_hold_metrics(t_s, h_true, target_m, load_at_s) if np.all(np.isfinite(h_true)) else None,
+        "initial_height_mm": round(1e3 * trace.initial_height_m, 3), "seconds": round(float(trace.t_s[-1]), 3),
+        "terminated": trace.terminated, "terminated_because": trace.terminated_because,
+        "estimated": height_hold_metrics(trace.t_s, trace.h_est_m, target_m, load_at_s),
+        "true": (height_hold_metrics(trace.t_s, trace.h_true_m, target_m, load_at_s)
+                 if np.all(np.isfinite(trace.h_true_m)) else None),
         "solver": getattr(policy, "stats", None),
     }
     outputs = []
@@ -122,7 +105,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         if plot:
             from experiments.plots import plot_height_hold
 
-            outputs.append(str(plot_height_hold(out_path.with_suffix(".png"), t_s, h_est, h_true, v, target_m,
-                                                load_at_s, title=f"height hold, {controller}")))
+            outputs.append(str(plot_height_hold(out_path.with_suffix(".png"), trace.t_s, trace.h_est_m,
+                                                trace.h_true_m, trace.v_rad_s, target_m, load_at_s,
+                                                title=f"height hold, {controller}")))
     result["outputs"] = outputs
     return result

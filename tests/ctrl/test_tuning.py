@@ -1,0 +1,112 @@
+"""Gain tuning: the cost, a local study, and one study shared by two worker processes through PostgreSQL."""
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ctrl.protocol import HeightHoldProtocol, Trace
+from ctrl.tuning import FAILED_COST, height_hold_cost
+
+
+def _trace(h, t, **flags):
+    base = dict(initial_height_m=0.0, rejected=False, terminated=False, terminated_because=None)
+    base.update(flags)
+    return Trace(t, h, h, np.zeros_like(t), np.zeros_like(t), **base)
+
+
+def test_cost_adds_settling_recovery_overshoot_and_error():
+    p = HeightHoldProtocol()
+    t = np.arange(0.0, 40.0, 0.05)
+    h = 0.040 * (1 - np.exp(-t / 1.0))
+    after = t >= 24.0
+    h[after] -= 0.009 * np.exp(-(t[after] - 24.0) / 1.0)
+    cost = height_hold_cost(_trace(h, t), p)
+    assert cost == pytest.approx(np.log(20.0) + np.log(4.5), abs=0.15)  # settle + recover, no overshoot, no error
+    assert height_hold_cost(_trace(h, t, terminated=True), p) == FAILED_COST
+    assert height_hold_cost(_trace(h, t, rejected=True), p) == FAILED_COST
+    never = height_hold_cost(_trace(0.040 + 0.005 * np.sin(t), t), p)
+    assert never > 2 * p.seconds  # never settles, never recovers
+
+
+def test_a_local_study_runs_on_two_robots_and_resumes(tmp_path):
+    from ctrl.tuning import tune
+
+    first = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
+    again = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
+    assert first["trials_in_study"] == 1 and again["trials_in_study"] == 2
+    assert (tmp_path / "local.journal").exists()
+    assert again["best_value"] <= first["best_value"] and set(again["best_params"]) == {"kp", "ki", "kd"}
+
+
+def _postgres_bin(name):
+    found = shutil.which(name)
+    if found:
+        return found
+    for d in sorted(Path("/usr/lib/postgresql").glob("*/bin"), reverse=True):
+        if (d / name).exists():
+            return str(d / name)
+    return None
+
+
+@pytest.fixture
+def postgres(tmp_path):
+    """A throwaway PostgreSQL server on a unix socket (run as the postgres user when we are root)."""
+    initdb, pg_ctl = _postgres_bin("initdb"), _postgres_bin("pg_ctl")
+    if initdb is None or pg_ctl is None:
+        if os.environ.get("CI"):
+            pytest.fail("PostgreSQL is not installed (.ci/run installs it)")
+        pytest.skip("PostgreSQL server binaries not installed")
+    as_user = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
+    # the server's own folder, outside pytest's root-only tmp tree so that the postgres user can reach it
+    root = Path(tempfile.mkdtemp(prefix="tdcr-pg-", dir="/tmp"))
+    data, sock = root / "pg", root / "sock"
+    data.mkdir()
+    sock.mkdir()
+    if as_user:
+        for p in (root, data, sock):
+            shutil.chown(p, "postgres")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    subprocess.run(as_user + [initdb, "-D", str(data), "-A", "trust", "-U", "tdcr"], check=True, capture_output=True)
+    subprocess.run(as_user + [pg_ctl, "-D", str(data), "-w", "-l", str(root / "pg.log"), "-o",
+                              f"-p {port} -k {sock} -c listen_addresses=''", "start"], check=True, capture_output=True)
+    try:
+        import psycopg2
+
+        conn = psycopg2.connect(dbname="postgres", user="tdcr", host=str(sock), port=port)
+        conn.autocommit = True
+        conn.cursor().execute("CREATE DATABASE tune")
+        conn.close()
+        yield f"postgresql+psycopg2://tdcr@/tune?host={sock}&port={port}"
+    finally:
+        subprocess.run(as_user + [pg_ctl, "-D", str(data), "-m", "fast", "stop"], capture_output=True)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def test_two_workers_share_one_study_through_postgresql(postgres, tmp_path):
+    import optuna
+
+    optuna.create_study(study_name="shared", storage=postgres, direction="minimize")
+    cmd = [sys.executable, "-m", "experiments.cli", "tune", "--storage", postgres, "--study", "shared",
+           "--trials", "2", "--robots", "1", "--json"]
+    workers = [subprocess.Popen(cmd + ["--seed", str(k), "--out", str(tmp_path)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True) for k in range(2)]
+    outs = [w.communicate(timeout=600) for w in workers]
+    for w, (out, err) in zip(workers, outs):
+        assert w.returncode == 0, err
+    summaries = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
+    study = optuna.load_study(study_name="shared", storage=postgres)
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 4
+    assert len({t.user_attrs["worker_pid"] for t in done}) == 2       # both workers wrote into the one study
+    assert max(s["trials_in_study"] for s in summaries) == 4            # the last to finish saw all four
+    assert study.best_value == min(t.value for t in done)
