@@ -19,6 +19,7 @@ REGISTRY: dict[str, tuple[str, str]] = {
     "observer_update_us": ("benchmarks.observer", "fused_update"),
     "replay_frames_per_s": ("benchmarks.replay", "replay_frames"),
     "mpc_height_solve_ms": ("benchmarks.control", "mpc_height_solve"),
+    "mpc_shape_solve_ms": ("benchmarks.control", "mpc_shape_solve"),
     "env_steps_per_s": ("benchmarks.control", "env_steps"),
     "vector_env_steps_per_s": ("benchmarks.control", "vector_env_steps"),
 }

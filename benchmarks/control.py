@@ -64,3 +64,25 @@ def vector_env_steps(quick: bool = False) -> list[dict]:
     envs.close()
     return [{"name": "vector_env_steps_per_s", "value": rate,
              "unit": f"sub-env steps per wall s ({n_envs} envs, AsyncVectorEnv)"}]
+
+
+def mpc_shape_solve(quick: bool = False) -> list[dict]:
+    """The shape MPC closed around the 9-module simulated robot (ShapeHold targets): solve time per step."""
+    import gymnasium as gym
+
+    import ctrl  # noqa: F401
+    from ctrl.mpc import ShapeMPC
+
+    env = gym.make("tdcr/ShapeHold-v0")
+    mpc = ShapeMPC(env.unwrapped.config)
+    times: list[float] = []
+    for episode in range(1 if quick else 3):
+        obs, _ = env.reset(seed=episode)
+        mpc.reset()
+        for _ in range(100 if quick else 200):
+            obs, *_ = env.step(mpc.act(obs))
+        times.extend(mpc.solve_ms[1:])
+    env.close()
+    t = np.array(times)
+    return [{"name": "mpc_shape_solve_ms_median", "value": float(np.median(t)), "unit": f"ms per step, N = 9, {len(t)} steps"},
+            {"name": "mpc_shape_solve_ms_p99", "value": float(np.percentile(t, 99)), "unit": "ms per step, N = 9"}]

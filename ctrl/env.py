@@ -25,6 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from scipy.spatial.transform import Rotation
 
 from estimation.estimate import Estimate
 from plants.measurements import GroundTruth, SpoolState
@@ -76,6 +77,9 @@ class TendonRobotEnv(gym.Env):
         pay out freely and their entries of the action are ignored. The height task uses one tendon,
         chosen before the trial (the paper); holding an antagonist would buckle the chain into a zig-zag.
     record_sink : called with every measurement record the plant emits (e.g. a RecordingWriter's write)
+    shape_targets : the shape task's targets when none is given: "reachable" (a shape of the identified
+        two-pair model, ``ctrl/shape_model.py``, both pairs within 70 % of their range) or "arc" (constant
+        curvature, 1-4 deg per joint toward a tendon; not all of it reachable by tendons)
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 16}
@@ -84,7 +88,7 @@ class TendonRobotEnv(gym.Env):
                  plant: Any = "sim", observer: Any = "fused", joint_model=None, calibration=None,
                  target_height_m: float | None = 0.040, robot_seed: int = 0, settle_s: float = 2.0,
                  limit_hold_s: float = 5.0, max_tension_N: float = 40.0, active_tendons: tuple[int, ...] | None = None,
-                 render_mode: str | None = None, record_sink=None) -> None:
+                 render_mode: str | None = None, record_sink=None, shape_targets: str = "reachable") -> None:
         if task not in TASKS:
             raise ValueError(f"env: expected task one of {', '.join(TASKS)}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -93,7 +97,10 @@ class TendonRobotEnv(gym.Env):
             config = RobotConfig() if n_modules is None else RobotConfig(n_modules=n_modules)
         elif n_modules is not None and n_modules != config.n_modules:
             raise ValueError(f"env: expected n_modules to match the config ({config.n_modules}), got {n_modules}")
+        if shape_targets not in ("reachable", "arc"):
+            raise ValueError(f"env: expected shape_targets 'reachable' or 'arc', got {shape_targets!r}")
         self.task, self.config, self.render_mode = task, config, render_mode
+        self.shape_targets = shape_targets
         self.robot_seed, self.settle_s = robot_seed, settle_s
         self.limit_hold_s, self.max_tension_N = limit_hold_s, max_tension_N
         self.fixed_target_m = target_height_m
@@ -241,16 +248,34 @@ class TendonRobotEnv(gym.Env):
             if t.shape != (self.config.n_modules + 1, 3):
                 raise ValueError(f"env: expected target_backbone_m of shape {(self.config.n_modules + 1, 3)}, got {t.shape}")
             return t
-        bend = float(self.np_random.uniform(np.radians(2.0), np.radians(12.0)))
-        tendon = int(self.np_random.integers(0, self.config.tendons.count))
-        return arc_backbone(self.config, bend, 2 * np.pi * tendon / self.config.tendons.count)
+        if self.shape_targets == "arc":
+            bend = float(self.np_random.uniform(np.radians(1.0), np.radians(4.0)))
+            tendon = int(self.np_random.integers(0, self.config.tendons.count))
+            return arc_backbone(self.config, bend, 2 * np.pi * tendon / self.config.tendons.count)
+        # a shape the tendons can make: both pairs pulled within 70 % of the identified range
+        from ctrl.shape_model import identify_bend_map
+
+        bend_map = identify_bend_map(self.config, robot_seed=self.robot_seed)
+        a = self.np_random.uniform(-0.7, 0.7, 2) * bend_map.max_pull_rad
+        return bend_map.backbone(float(a[0]), float(a[1]))
+
+    def _base_heading_rad(self) -> float:
+        """The base board's heading at q^0 in the observer's world (0 if the observer has no q^0)."""
+        chain = getattr(self.observer, "chain", self.observer)
+        q0 = getattr(chain, "q0", None)
+        if q0 is None:
+            return 0.0
+        x_axis = Rotation.from_quat(q0[0]).apply([1.0, 0.0, 0.0])
+        return float(np.arctan2(x_axis[1], x_axis[0]))
 
     def _observation(self) -> dict:
         e = self._estimate
         reach = self.config.n_modules * self.config.pivot_spacing_m
+        # in the robot's base frame (tendon 0 toward +x): the observer's world turned by the base's heading
+        to_base = Rotation.from_rotvec([0.0, 0.0, -self._base_heading_rad()])
         obs = {
-            "backbone_m": np.clip(e.backbone_W, -reach, reach).astype(np.float32),
-            "directions": np.clip(e.directions_W, -1.0, 1.0).astype(np.float32),
+            "backbone_m": np.clip(to_base.apply(np.array(e.backbone_W)), -reach, reach).astype(np.float32),
+            "directions": np.clip(to_base.apply(np.array(e.directions_W)), -1.0, 1.0).astype(np.float32),
             "tip_height_m": np.array([np.clip(e.tip_height_m, 0.0, 2 * reach)], dtype=np.float32),
             "spool_rad": np.clip(self._spool - self.spool_reference_rad, -1e3, 1e3).astype(np.float32),
             "time_s": np.array([np.clip(e.t_s - getattr(self, "t0_s", e.t_s), 0.0, MAX_TIME_S)], dtype=np.float32),

@@ -199,3 +199,138 @@ class HeightMPC:
         action = np.zeros(self.n_tendons, dtype=np.float32)
         action[self.tendon] = v
         return action
+
+
+class ShapeMPC:
+    """Backbone-shape MPC with all four tendons, as two mirrored pairs (``ctrl/shape_model.py``).
+
+    Each step one QP over H frames (qpOASES via casadi's Opti, warm-started):
+
+        a_{k+1} = a_k + dt w_{k-1}             (a: the pairs' pulls, w: their velocities; one frame dead time)
+        p_k ~ P(a_bar_k) + J(a_bar_k) (a_k - a_bar_k) + d     (linearized along the previous plan)
+        min sum |p_k - p*|^2 / sigma^2 + r |w_k|^2 + r_d |w_k - w_{k-1}|^2
+        s.t. |w_k| <= v_max, |w_k - w_{k-1}| <= a_max dt   (and no pull beyond the identified range:
+                                                           the command is held there)
+
+    over the points p_1..p_N; d corrects the model's offset from the estimate
+    (d <- d + beta (p - p_pred)). The tendons get (w_x, w_y, -w_x, -w_y): each
+    antagonist pays out what its agonist winds. Failed or late solves fall back
+    to a decaying command and are counted, as in :class:`HeightMPC`.
+    """
+
+    def __init__(self, config: RobotConfig, *, bend_map=None, horizon: int = 15, dt_s: float | None = None,
+                 sigma_m: float = 0.005, r: float = 1e-3, r_d: float = 0.5, beta: float = 0.3,
+                 budget_s: float = 0.050, robot_seed: int = 0) -> None:
+        if config.tendons.count != 4:
+            raise ValueError(f"shape MPC: expected 4 tendons (two antagonistic pairs), got {config.tendons.count}")
+        if bend_map is None:
+            from ctrl.shape_model import identify_bend_map
+
+            bend_map = identify_bend_map(config, robot_seed=robot_seed)
+        if bend_map.n_joints != config.n_modules:
+            raise ValueError(f"shape MPC: expected a bend map of {config.n_modules} joints, got {bend_map.n_joints}")
+        self.config, self.map, self.H = config, bend_map, horizon
+        self.dt = dt_s if dt_s is not None else frame_period_s(config)
+        self.v_max = config.spool.velocity_limit_rad_s
+        self.a_max = config.spool.acceleration_limit_rad_s2
+        self.beta, self.budget_s = beta, budget_s
+        self.M = 3 * config.n_modules
+        self._solver = self._build(1.0 / sigma_m**2, r, r_d)
+        self.target_W = np.zeros((config.n_modules + 1, 3))
+        self.reset()
+
+    def _build(self, q: float, r: float, r_d: float):
+        import casadi as ca
+
+        H, dt, M = self.H, self.dt, self.M
+        opti = ca.Opti("conic")
+        w = opti.variable(2, H)
+        a = opti.variable(2, H + 1)
+        p_a0, p_w0 = opti.parameter(2), opti.parameter(2)
+        p_P, p_abar = opti.parameter(M, H), opti.parameter(2, H)
+        p_J = [opti.parameter(M, 2) for _ in range(H)]
+        p_d, p_target = opti.parameter(M), opti.parameter(M)
+        opti.subject_to(a[:, 0] == p_a0)
+        cost = 0
+        for k in range(H):
+            applied = p_w0 if k == 0 else w[:, k - 1]
+            opti.subject_to(a[:, k + 1] == a[:, k] + dt * applied)
+            prev = p_w0 if k == 0 else w[:, k - 1]
+            opti.subject_to(opti.bounded(-self.a_max * dt, w[:, k] - prev, self.a_max * dt))
+            p = p_P[:, k] + p_J[k] @ (a[:, k + 1] - p_abar[:, k]) + p_d
+            cost += q * ca.sumsqr(p - p_target) + r * ca.sumsqr(w[:, k]) + r_d * ca.sumsqr(w[:, k] - prev)
+        opti.subject_to(opti.bounded(-self.v_max, ca.vec(w), self.v_max))
+        opti.minimize(cost)
+        opti.solver("qpoases", {"printLevel": "none", "error_on_fail": False, "sparse": True})
+        return opti.to_function("shape_mpc", [p_a0, p_w0, p_P, p_abar, *p_J, p_d, p_target, w, a], [w, a])
+
+    def reset(self) -> None:
+        self.d = None
+        self.w = np.zeros(2)
+        self._plan_w = np.zeros((2, self.H))
+        self._plan_a: np.ndarray | None = None
+        self._pred: np.ndarray | None = None
+        self.solve_ms: list[float] = []
+        self.failures = 0
+        self.overruns = 0
+
+    stats = HeightMPC.stats
+
+    @staticmethod
+    def pulls(spool_rad: np.ndarray) -> np.ndarray:
+        """The two pairs' pulls from the four spool positions (relative to their references)."""
+        s = np.asarray(spool_rad, dtype=float)
+        return np.array([0.5 * (s[0] - s[2]), 0.5 * (s[1] - s[3])])
+
+    def command(self, backbone_W: np.ndarray, spool_rad: np.ndarray) -> np.ndarray:
+        """The four spool velocities for the estimated backbone (N + 1, 3) and the spool positions (4,)."""
+        p_meas = np.asarray(backbone_W, dtype=float)[1:].reshape(-1)
+        if p_meas.shape != (self.M,) or not np.all(np.isfinite(p_meas)):
+            raise ValueError(f"shape MPC: expected a finite backbone of shape {(self.config.n_modules + 1, 3)}, "
+                             f"got {np.shape(backbone_W)}")
+        a_now = self.pulls(spool_rad)
+        model_now = self.map.backbone(*a_now)[1:].reshape(-1)
+        if self.d is None:
+            self.d = p_meas - model_now
+        elif self._pred is not None:
+            self.d = self.d + self.beta * (p_meas - self._pred)
+        if self._plan_a is None:
+            self._plan_a = np.tile(a_now[:, None], (1, self.H + 1))
+        a_bar = np.concatenate([self._plan_a[:, 2:], self._plan_a[:, -1:]], axis=1)
+        P = np.column_stack([self.map.backbone(*a_bar[:, k])[1:].reshape(-1) for k in range(self.H)])
+        J = [self.map.jacobian(*a_bar[:, k])[1:].reshape(self.M, 2) for k in range(self.H)]
+        w0 = np.concatenate([self._plan_w[:, 1:], self._plan_w[:, -1:]], axis=1)
+        a_init = np.concatenate([a_now[:, None], a_bar], axis=1)
+        t0 = time.perf_counter()
+        try:
+            quiet = _quiet_stdout() if not self.solve_ms else contextlib.nullcontext()
+            with quiet:
+                w, a = self._solver(a_now, self.w, P, a_bar, *J, self.d, self.target_W[1:].reshape(-1), w0, a_init)
+            w, a = np.asarray(w), np.asarray(a)
+            ok = bool(self._solver.stats().get("success", True)) and np.all(np.isfinite(w))
+        except RuntimeError:
+            ok = False
+        elapsed = time.perf_counter() - t0
+        self.solve_ms.append(1e3 * elapsed)
+        if ok and elapsed <= self.budget_s:
+            self._plan_w, self._plan_a = w, a
+            cmd = w[:, 0]
+            self._pred = P[:, 0] + J[0] @ (a[:, 1] - a_bar[:, 0]) + self.d
+        else:
+            self.failures += not ok
+            self.overruns += ok and elapsed > self.budget_s
+            step = self.a_max * self.dt
+            cmd = np.sign(self.w) * np.maximum(0.0, np.abs(self.w) - step)
+            self._plan_w = np.tile(cmd[:, None], (1, self.H))
+            self._plan_a = None
+            self._pred = None
+        cmd = np.clip(cmd, -self.v_max, self.v_max)
+        # past the identified range the model knows nothing: never pull further there
+        cmd = np.where((np.abs(a_now) >= self.map.max_pull_rad) & (np.sign(cmd) == np.sign(a_now)), 0.0, cmd)
+        self.w = cmd
+        return np.array([self.w[0], self.w[1], -self.w[0], -self.w[1]])
+
+    def act(self, observation: dict) -> np.ndarray:
+        """The action for a ShapeHold observation (``backbone_m``, ``spool_rad``, ``target_backbone_m``)."""
+        self.target_W = np.asarray(observation["target_backbone_m"], dtype=float)
+        return self.command(observation["backbone_m"], observation["spool_rad"]).astype(np.float32)

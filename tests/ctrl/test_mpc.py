@@ -82,3 +82,67 @@ def test_bad_input_is_rejected():
         HeightMPC(CFG, height_map=MAP).command(float("nan"), 0.0)
     with pytest.raises(ValueError, match="increasing spool positions"):
         HeightMap(np.array([0.0, 1.0, 1.0]), np.zeros(3), 0.1)
+
+
+def _bend_map():
+    from ctrl.shape_model import BendMap
+
+    pulls = np.linspace(0.0, 5.0, 26)
+    cfg = RobotConfig()
+    # slack up to 0.5 rad, then bends growing toward the tip
+    profile = np.linspace(0.3, 1.0, cfg.n_modules)
+    bends = np.radians(5.0) * np.clip(pulls - 0.5, 0.0, None)[:, None] * profile[None, :]
+    return cfg, BendMap(pulls, np.minimum(bends, np.radians(30.0)), cfg.pivot_spacing_m)
+
+
+def test_shape_mpc_reaches_a_shape_of_its_model_with_mirrored_pairs():
+    from ctrl.mpc import ShapeMPC
+
+    cfg, bm = _bend_map()
+    mpc = ShapeMPC(cfg, bend_map=bm)
+    mpc.target_W = bm.backbone(2.5, -1.5)
+    spool, sent = np.zeros(4), np.zeros(4)
+    for _ in range(80):
+        a = ShapeMPC.pulls(spool)
+        v = mpc.command(bm.backbone(*a), spool)
+        assert v[0] == pytest.approx(-v[2]) and v[1] == pytest.approx(-v[3])   # each antagonist pays out
+        assert np.all(np.abs(v) <= mpc.v_max + 1e-9)
+        spool = spool + mpc.dt * sent            # one frame of dead time
+        sent = v
+    err = np.linalg.norm(bm.backbone(*ShapeMPC.pulls(spool))[1:] - mpc.target_W[1:], axis=1)
+    assert np.sqrt(np.mean(err**2)) < 5e-4
+    np.testing.assert_allclose(ShapeMPC.pulls(spool), [2.5, -1.5], atol=0.05)
+    assert mpc.stats["failures"] == 0
+
+
+def test_shape_model_sees_through_the_slack_and_bends_toward_the_pulled_tendon():
+    cfg, bm = _bend_map()
+    J = bm.jacobian(0.0, 0.0)
+    assert J[-1, 0, 0] > 0 and abs(J[-1, 1, 0]) < 1e-12      # pair x moves the tip along +x only
+    assert J[-1, 1, 1] > 0 and abs(J[-1, 0, 1]) < 1e-12      # pair y along +y
+    tip = bm.backbone(3.0, 0.0)[-1]
+    assert tip[0] > 0 and abs(tip[1]) < 1e-12
+    np.testing.assert_allclose(np.linalg.norm(np.diff(bm.backbone(2.0, 1.0), axis=0), axis=1), cfg.pivot_spacing_m)
+
+
+def test_shape_mpc_in_the_simulated_robot_reaches_a_reachable_target():
+    import gymnasium as gym
+
+    import ctrl  # noqa: F401
+    from ctrl.mpc import ShapeMPC
+
+    env = gym.make("tdcr/ShapeHold-v0")
+    obs, info = env.reset(seed=1)
+    mpc = ShapeMPC(env.unwrapped.config)
+    target = obs["target_backbone_m"]
+
+    def rmse(p):
+        return float(np.sqrt(np.mean(np.sum((np.asarray(p)[1:] - target[1:]) ** 2, axis=1))))
+
+    start = rmse(info["true_backbone_m"])
+    for _ in range(100):
+        obs, _, terminated, _, info = env.step(mpc.act(obs))
+        assert not terminated
+    assert start > 0.02 and rmse(info["true_backbone_m"]) < 0.004     # from centimetres to a few mm, on the truth
+    assert mpc.stats["failures"] == 0
+    env.close()

@@ -1,0 +1,136 @@
+"""The reduced model the backbone-shape MPC plans with: joint bends as identified functions of a tendon pair's pull.
+
+The four tendons work as two antagonistic pairs (0 with 2 along x, 1 with 3
+along y). The shape MPC drives each pair mirrored: the agonist winds by a
+and its antagonist pays out by a, so neither buckles the chain nor goes taut
+against the other. A pair's pull a (rad, positive toward tendon 0 or 1)
+bends joint j by theta_j(|a|) toward that side; theta_j is identified from a
+slow single-tendon ramp on the simulated robot (the antagonist paying out
+freely, as when mirrored). The two pairs' bends are composed per joint:
+joint j turns by the rotation vector theta_j(a_x) (-y) + theta_j(a_y) (+x)
+(toward +x and +y), and eq:backbone chains the joints. Why this model: the
+bend profile along the chain is strongly non-uniform (distal joints bend
+first) and set by friction and gravity, so it is measured, not derived; the
+composition of two pairs is the constant-profile approximation, good for the
+small bends a shape target asks for and corrected online by the MPC's
+disturbance estimate.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from plants.files import cache_dir
+from plants.robot import RobotConfig
+
+RAMP_RAD_S = 0.3
+RAMP_TOP_RAD = 5.0
+
+
+@dataclass(frozen=True)
+class BendMap:
+    """theta (n_grid, N) joint bends (rad) at pulls a (n_grid,) (rad), for a robot of pivot spacing L."""
+
+    pull_rad: np.ndarray
+    bend_rad: np.ndarray
+    pivot_spacing_m: float
+
+    def __post_init__(self) -> None:
+        if self.bend_rad.ndim != 2 or len(self.bend_rad) != len(self.pull_rad) or np.any(np.diff(self.pull_rad) <= 0):
+            raise ValueError("bend map: expected increasing pulls and one row of joint bends per pull")
+
+    @property
+    def n_joints(self) -> int:
+        return self.bend_rad.shape[1]
+
+    def bends(self, pull_rad: float) -> np.ndarray:
+        """theta_j for a signed pull (odd in a), (N,)."""
+        a = abs(float(pull_rad))
+        th = np.array([np.interp(a, self.pull_rad, self.bend_rad[:, j]) for j in range(self.n_joints)])
+        return np.sign(pull_rad) * th
+
+    def backbone(self, a_x: float, a_y: float) -> np.ndarray:
+        """Backbone points (N + 1, 3) for the two pairs' pulls (eq:backbone over the composed joint rotations)."""
+        rv = np.outer(self.bends(a_x), [0.0, -1.0, 0.0]) + np.outer(self.bends(a_y), [1.0, 0.0, 0.0])
+        R = Rotation.identity()
+        u = np.empty((self.n_joints, 3))
+        for j in range(self.n_joints):
+            R = R * Rotation.from_rotvec(rv[j])
+            u[j] = R.apply([0.0, 0.0, -1.0])
+        return np.vstack([np.zeros(3), self.pivot_spacing_m * np.cumsum(u, axis=0)])
+
+    def jacobian(self, a_x: float, a_y: float, step_rad: float = 0.02) -> np.ndarray:
+        """d(backbone)/d(a_x, a_y) by central differences, (N + 1, 3, 2).
+
+        Inside the slack (|a| below :attr:`slack_rad`) the step reaches past it, so that the
+        planner still sees which way a pull bends the chain.
+        """
+        cols = []
+        for axis, a in enumerate((a_x, a_y)):
+            h = max(step_rad, self.slack_rad - abs(a))
+            d = np.zeros(2)
+            d[axis] = h
+            cols.append((self.backbone(a_x + d[0], a_y + d[1]) - self.backbone(a_x - d[0], a_y - d[1])) / (2 * h))
+        return np.stack(cols, axis=-1)
+
+    @property
+    def slack_rad(self) -> float:
+        """The pull at which some joint first bends by 1 deg (the tendon's slack taken up)."""
+        bent = np.flatnonzero(np.max(self.bend_rad, axis=1) >= np.radians(1.0))
+        return float(self.pull_rad[bent[0]]) if len(bent) else float(self.pull_rad[-1])
+
+    @property
+    def max_pull_rad(self) -> float:
+        return float(self.pull_rad[-1])
+
+
+def identify_bend_map(config: RobotConfig, *, robot_seed: int = 0, use_cache: bool = True) -> BendMap:
+    """A slow ramp of tendon 0 on the simulated robot (the others torque-off): true joint bends against its pull."""
+    key = hashlib.sha256(repr((config.to_toml(), robot_seed, RAMP_RAD_S, RAMP_TOP_RAD, 1)).encode()).hexdigest()[:16]
+    path = cache_dir() / f"bend_map_{key}.npz"
+    if use_cache and path.exists():
+        with np.load(path) as z:
+            return BendMap(z["pull_rad"], z["bend_rad"], config.pivot_spacing_m)
+    from plants.measurements import GroundTruth, SpoolState
+    from plants.sim.plant import SimPlant
+
+    plant = SimPlant(config, seed=robot_seed, robot_seed=robot_seed)
+    enabled = np.zeros(config.tendons.count, dtype=bool)
+    enabled[0] = True
+    plant.set_torque_enabled(enabled)
+    rows, s = [], 0.0
+    t_end = 0.5 + RAMP_TOP_RAD / RAMP_RAD_S
+    while plant.time_s < t_end:
+        v = np.zeros(config.tendons.count)
+        v[0] = RAMP_RAD_S if plant.time_s > 0.5 else 0.0
+        plant.command(v)
+        for r in plant.next_frame():
+            if isinstance(r, SpoolState):
+                s = float(r.position_rad[0])
+            elif isinstance(r, GroundTruth):
+                u = np.diff(r.backbone_W, axis=0)
+                u /= np.linalg.norm(u, axis=1, keepdims=True)
+                prev = np.vstack([[0.0, 0.0, -1.0], u[:-1]])
+                # signed bend toward +x, in the plane the tendon curls in
+                cross_y = prev[:, 2] * u[:, 0] - prev[:, 0] * u[:, 2]
+                rows.append((s, *np.arcsin(np.clip(-cross_y, -1.0, 1.0))))
+    data = np.array(rows)
+    pull = data[:, 0] - data[0, 0]
+    grid = np.linspace(0.0, pull[-1], 51)
+    bends = np.column_stack([np.interp(grid, *_increasing(pull, data[:, 1 + j])) for j in range(config.n_modules)])
+    bm = BendMap(grid, np.maximum(bends, 0.0), config.pivot_spacing_m)
+    if use_cache:
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+        np.savez(tmp, pull_rad=bm.pull_rad, bend_rad=bm.bend_rad)
+        os.replace(tmp, path)
+    return bm
+
+
+def _increasing(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    keep = np.concatenate([[True], np.diff(x) > 1e-6])
+    return x[keep], y[keep]
