@@ -27,6 +27,7 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
+from estimation.compression import LinkCompression
 from estimation.estimate import Estimate
 from plants.measurements import GroundTruth, SpoolState
 from plants.robot import RobotConfig
@@ -77,6 +78,8 @@ class TendonRobotEnv(gym.Env):
         pay out freely and their entries of the action are ignored. The height task uses one tendon,
         chosen before the trial (the paper); holding an antagonist would buckle the chain into a zig-zag.
     record_sink : called with every measurement record the plant emits (e.g. a RecordingWriter's write)
+    compensate_compression : the fused observer shortens its links by the tendons' tension (servo
+        current; estimation/compression.py); False keeps the paper's fixed link length
     shape_targets : the shape task's targets when none is given: "reachable" (a shape of the identified
         two-pair model, ``ctrl/shape_model.py``, both pairs within 70 % of their range) or "arc" (constant
         curvature, 1-4 deg per joint toward a tendon; not all of it reachable by tendons)
@@ -88,7 +91,8 @@ class TendonRobotEnv(gym.Env):
                  plant: Any = "sim", observer: Any = "fused", joint_model=None, calibration=None,
                  target_height_m: float | None = 0.040, robot_seed: int = 0, settle_s: float = 2.0,
                  limit_hold_s: float = 5.0, max_tension_N: float = 40.0, active_tendons: tuple[int, ...] | None = None,
-                 render_mode: str | None = None, record_sink=None, shape_targets: str = "reachable") -> None:
+                 render_mode: str | None = None, record_sink=None, shape_targets: str = "reachable",
+                 compensate_compression: bool = True) -> None:
         if task not in TASKS:
             raise ValueError(f"env: expected task one of {', '.join(TASKS)}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -101,6 +105,7 @@ class TendonRobotEnv(gym.Env):
             raise ValueError(f"env: expected shape_targets 'reachable' or 'arc', got {shape_targets!r}")
         self.task, self.config, self.render_mode = task, config, render_mode
         self.shape_targets = shape_targets
+        self.compensate_compression = compensate_compression
         self.robot_seed, self.settle_s = robot_seed, settle_s
         self.limit_hold_s, self.max_tension_N = limit_hold_s, max_tension_N
         self.fixed_target_m = target_height_m
@@ -166,8 +171,11 @@ class TendonRobotEnv(gym.Env):
                 self._calibration = sim_calibration(self.config, self._joint_model, robot_seed=self.robot_seed)
             cls = FusedObserver if spec == "fused" else MagneticObserver
             # a calibrated robot whose boards were powered together: fixes from the first frame on
+            # the links shortened by the tendons' tension (from the servos' current): under a tip load the
+            # paper's fixed length would read the tip ~3 mm low
             return cls(self.config.n_boards, self.config.pivot_spacing_m, self._joint_model,
-                       iron=self._calibration.iron_W, alignment=self._calibration.alignment, headings="shared")
+                       iron=self._calibration.iron_W, alignment=self._calibration.alignment, headings="shared",
+                       compression=LinkCompression.of(self.config) if self.compensate_compression else None)
         from estimation.observers import make_observer
 
         return make_observer(spec, self.config)

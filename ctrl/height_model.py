@@ -15,13 +15,11 @@ be right in shape, not in absolute value.
 
 from __future__ import annotations
 
-import hashlib
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from plants.files import cache_dir
+from plants.files import cached_file, save_atomically
 from plants.robot import RobotConfig
 
 #: identification: the ramp's speed (slow enough to be quasi-static) and how far it goes
@@ -67,8 +65,7 @@ class HeightMap:
 def identify_height_map(config: RobotConfig, *, tendon: int = 0, robot_seed: int = 0,
                         use_cache: bool = True) -> HeightMap:
     """Ramp the tendon slowly on the simulated robot (true height, no load) and fit the lag from a step."""
-    key = hashlib.sha256(repr((config.to_toml(), tendon, robot_seed, RAMP_RAD_S, RAMP_TOP_M, 1)).encode()).hexdigest()[:16]
-    path = cache_dir() / f"height_map_{key}.npz"
+    path = cached_file("height_map", config.to_toml(), tendon, robot_seed, RAMP_RAD_S, RAMP_TOP_M, 1)
     if use_cache and path.exists():
         with np.load(path) as z:
             return HeightMap(z["spool_rad"], z["height_m"], float(z["lag_s"]))
@@ -78,9 +75,7 @@ def identify_height_map(config: RobotConfig, *, tendon: int = 0, robot_seed: int
     table = HeightMap(grid, np.maximum.accumulate(np.interp(grid, s, h)), 0.15)
     hm = HeightMap(grid, table.height_m, _fit_lag(config, tendon, robot_seed, table))
     if use_cache:
-        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, spool_rad=hm.spool_rad, height_m=hm.height_m, lag_s=hm.lag_s)
-        os.replace(tmp, path)
+        save_atomically(path, lambda tmp: np.savez(tmp, spool_rad=hm.spool_rad, height_m=hm.height_m, lag_s=hm.lag_s))
     return hm
 
 

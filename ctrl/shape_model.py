@@ -18,14 +18,12 @@ disturbance estimate.
 
 from __future__ import annotations
 
-import hashlib
-import os
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.files import cache_dir
+from plants.files import cached_file, save_atomically
 from plants.robot import RobotConfig
 
 RAMP_RAD_S = 0.3
@@ -91,8 +89,7 @@ class BendMap:
 
 def identify_bend_map(config: RobotConfig, *, robot_seed: int = 0, use_cache: bool = True) -> BendMap:
     """A slow ramp of tendon 0 on the simulated robot (the others torque-off): true joint bends against its pull."""
-    key = hashlib.sha256(repr((config.to_toml(), robot_seed, RAMP_RAD_S, RAMP_TOP_RAD, 1)).encode()).hexdigest()[:16]
-    path = cache_dir() / f"bend_map_{key}.npz"
+    path = cached_file("bend_map", config.to_toml(), robot_seed, RAMP_RAD_S, RAMP_TOP_RAD, 1)
     if use_cache and path.exists():
         with np.load(path) as z:
             return BendMap(z["pull_rad"], z["bend_rad"], config.pivot_spacing_m)
@@ -125,9 +122,7 @@ def identify_bend_map(config: RobotConfig, *, robot_seed: int = 0, use_cache: bo
     bends = np.column_stack([np.interp(grid, *_increasing(pull, data[:, 1 + j])) for j in range(config.n_modules)])
     bm = BendMap(grid, np.maximum(bends, 0.0), config.pivot_spacing_m)
     if use_cache:
-        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, pull_rad=bm.pull_rad, bend_rad=bm.bend_rad)
-        os.replace(tmp, path)
+        save_atomically(path, lambda tmp: np.savez(tmp, pull_rad=bm.pull_rad, bend_rad=bm.bend_rad))
     return bm
 
 

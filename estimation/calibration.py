@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from plants.files import require_file
 
@@ -65,10 +66,8 @@ def fit_ellipsoid(m_T: np.ndarray, field_T: float) -> IronCalibration:
     return IronCalibration(W, h * scale, float(np.sqrt(np.mean(r**2))))
 
 
-def about_z(psi_rad) -> "Rotation":
+def about_z(psi_rad) -> Rotation:
     """Rz(psi): the heading rotation(s) about world z (a Game Rotation Vector's heading origin)."""
-    from scipy.spatial.transform import Rotation
-
     psi = np.asarray(psi_rad, dtype=float)
     return Rotation.from_rotvec(psi[..., None] * np.array([0.0, 0.0, 1.0]))
 
@@ -117,7 +116,6 @@ def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
     A (3, 3), dpsi = psi_i - psi_{i-1} (rad) and the RMS angle after the fit (rad).
     """
     from scipy.optimize import least_squares
-    from scipy.spatial.transform import Rotation
 
     x = np.asarray(dB_S, dtype=float) @ (np.eye(3) if W is None else W).T
     Q_parent, u_q = np.asarray(Q_parent, dtype=float), np.asarray(u_q, dtype=float)

@@ -31,10 +31,16 @@ def backbone_points(directions: np.ndarray, pivot_spacing_m: float) -> np.ndarra
     return np.vstack([np.zeros((1, 3)), pivot_spacing_m * np.cumsum(u, axis=0)])
 
 
-def tip_height_m(directions: np.ndarray, pivot_spacing_m: float) -> float:
-    """h = L sum_i (1 + u_{i,z}) (eq:height): the tip's height above straight hanging."""
+def tip_height_m(directions: np.ndarray, pivot_spacing_m: float, rest_length_m: float | None = None) -> float:
+    """h = L sum_i (1 + u_{i,z}) (eq:height): the tip's height above straight hanging.
+
+    With links compressed to ``pivot_spacing_m`` from ``rest_length_m`` (estimation/compression.py),
+    h = sum_i (L_rest + L u_{i,z}): the straight reference keeps its rest length.
+    """
     u = np.asarray(directions, dtype=float)
-    return float(pivot_spacing_m * np.sum(1.0 + u[:, 2]))
+    if rest_length_m is None:
+        return float(pivot_spacing_m * np.sum(1.0 + u[:, 2]))
+    return float(np.sum(rest_length_m + pivot_spacing_m * u[:, 2]))
 
 
 def mean_rotation(quats_xyzw: np.ndarray) -> np.ndarray:

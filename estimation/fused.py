@@ -34,7 +34,7 @@ from estimation.eskf import SegmentFilterBank
 from estimation.estimate import Estimate, Health
 from estimation.joint_model import JointModel
 from estimation.quaternion import QuaternionObserver
-from plants.measurements import AttitudeFrame, Record
+from plants.measurements import AttitudeFrame, Record, SpoolState
 
 #: defaults: sigma_m about the joint model's magnetic error on the robot (a few degrees);
 #: sigma_b the heading drift of 0.65 % of travel at ~0.3 rad/s of joint motion
@@ -46,6 +46,8 @@ STALE_AFTER_S = 10.0
 #: windows: shared origins give ratios 0.9-1.3, boards powered apart 2-20.
 AUTO_RMS_RATIO = 1.5
 AUTO_RMS_MARGIN_RAD = np.radians(0.5)
+#: exponential smoothing of the servo current per reading (compression compensation): ~5 readings, 0.1 s
+CURRENT_SMOOTHING = 0.2
 #: the chain starts right (q^0 is captured hanging straight): a small initial error variance,
 #: so that the first fixes do not replace it outright
 P0_RAD2 = np.radians(0.5) ** 2
@@ -66,6 +68,8 @@ class FusedObserver:
         (eq:eskf-update as written, H = I); see :class:`estimation.eskf.SegmentFilterBank`. On a
         simulated 500 s cyclic run (50 pull-release cycles) "tangent" scored 6.4 mm backbone RMSE,
         "paper" 7.7 and the quaternion chain 7.7; on the Table I trials all three tie (3.5 mm pooled).
+    compression : a LinkCompression (estimation/compression.py) to shorten the links by the tendons'
+        tension read from the servos' current; None keeps the paper's fixed length L
     headings : "shared" (one origin for all boards, the paper), "fit" (one per board, estimated in the
         window) or "auto" (both fitted; per board only if one shared origin explains the window's
         pulses clearly worse; ``headings_found`` says which)
@@ -74,7 +78,7 @@ class FusedObserver:
     def __init__(self, n_boards: int, pivot_spacing_m: float, model: JointModel, *, iron: np.ndarray | None = None,
                  parent: str = "quaternion", init_s: float = 45.0, sigma_b: float = SIGMA_B_RAD_PER_SQRT_S,
                  sigma_m: float = SIGMA_M_RAD, alignment: np.ndarray | None = None, headings: str = "auto",
-                 update: str = "tangent") -> None:
+                 update: str = "tangent", compression=None) -> None:
         if parent not in ("fused", "quaternion"):
             raise ValueError(f"fused observer: expected parent 'fused' or 'quaternion', got {parent!r}")
         if headings not in ("auto", "fit", "shared"):
@@ -89,6 +93,7 @@ class FusedObserver:
         self.parent = parent
         self.headings = headings
         self.update_mode = update
+        self.compression = compression
         self.saved_alignment = None if alignment is None else np.asarray(alignment, dtype=float)
         if self.saved_alignment is not None and self.saved_alignment.shape != (n_boards, 3, 3):
             raise ValueError(f"fused observer: expected alignments of shape {(n_boards, 3, 3)}, "
@@ -114,6 +119,7 @@ class FusedObserver:
         self._t_last: float | None = None
         self._u_q: np.ndarray | None = None
         self._fix_t = np.full(n, -np.inf)
+        self._current_A: np.ndarray | None = None
         #: every magnetic fix applied: (t_s, joint 0..N-1, u_m (3,)) in the observer's world
         self.fixes: list[tuple[float, int, np.ndarray]] = []
         self._bad_field = np.zeros(n, dtype=bool)
@@ -187,6 +193,9 @@ class FusedObserver:
         pulse = self.coil.update(record)
         if pulse is not None:
             self._on_pulse(pulse)
+        if isinstance(record, SpoolState):  # the servos' current, smoothed over ~0.1 s of 50 Hz readings
+            c = np.asarray(record.current_A, dtype=float)
+            self._current_A = c if self._current_A is None else self._current_A + CURRENT_SMOOTHING * (c - self._current_A)
         if not isinstance(record, AttitudeFrame):
             return None
         chain = self.chain.update(record)
@@ -204,7 +213,10 @@ class FusedObserver:
         u, cov = self._directions(dt)
         age = record.t_s - self._fix_t
         health = self._health(chain.health & ~int(Health.NO_MAGNETIC_FIX), age)
-        return Estimate(record.t_s, backbone_points(u, self.L), u, tip_height_m(u, self.L), health, cov, age)
+        L = self.L
+        if self.compression is not None and self._current_A is not None:
+            L = self.compression.link_length_m(self.L, self._current_A)
+        return Estimate(record.t_s, backbone_points(u, L), u, tip_height_m(u, L, rest_length_m=self.L), health, cov, age)
 
     def _remove_headings(self, u: np.ndarray) -> np.ndarray:
         """Rz(-psi_i) u_i for every joint (N, 3)."""

@@ -10,30 +10,19 @@ for them (training needs torch: the ``train`` extra).
 from __future__ import annotations
 
 import hashlib
-import os
 
 import numpy as np
 
 from estimation.calibration import RobotCalibration, fit_ellipsoid
 from estimation.joint_model import JointModel
-from plants.files import cache_dir
+from plants.files import cached_file, save_atomically
 from plants.robot import RobotConfig
-
-
-def _key(*parts: object) -> str:
-    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
-
-
-def _atomic_save(save, path) -> None:
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
-    save(tmp)
-    os.replace(tmp, path)
 
 
 def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60, seed: int = 0,
                     use_cache: bool = True) -> JointModel:
     """A joint model trained on the simulated rig of this robot (3 sessions, one held out)."""
-    path = cache_dir() / f"joint_model_{_key(config.to_toml(), poses, epochs, seed, 1)}.npz"
+    path = cached_file("joint_model", config.to_toml(), poses, epochs, seed, 1)
     if use_cache and path.exists():
         return JointModel.load(path)
     try:
@@ -47,7 +36,7 @@ def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60,
     data = JointDataset.from_rig(collect(config, poses, 3, seed))
     model, _ = train_joint_model(data, holdout_sessions=[2], epochs=epochs, seed=seed)
     if use_cache:
-        _atomic_save(model.save, path)
+        save_atomically(path, model.save)
     return model
 
 
@@ -56,7 +45,7 @@ def sim_calibration(config: RobotConfig, model: JointModel, *, robot_seed: int, 
     """The robot's calibration session in simulation: W_i from an iron session (each board turned in the
     Earth field), A_i from the initialization window of a 3d curl with all boards powered together."""
     weights = hashlib.sha256(b"".join(np.ascontiguousarray(w).tobytes() for w in model.weights)).hexdigest()[:16]
-    path = cache_dir() / f"calibration_{_key(config.to_toml(), weights, robot_seed, init_s, 1)}.npz"
+    path = cached_file("calibration", config.to_toml(), weights, robot_seed, init_s, 1)
     if use_cache and path.exists():
         return RobotCalibration.load(path, config.n_boards)
     from estimation.fused import FusedObserver
@@ -81,5 +70,5 @@ def sim_calibration(config: RobotConfig, model: JointModel, *, robot_seed: int, 
                            {"source": "sim", "robot_seed": robot_seed, "window_s": init_s,
                             "alignment_rms_deg": np.degrees(np.nan_to_num(obs.alignment_rms_rad)).round(2).tolist()})
     if use_cache:
-        _atomic_save(cal.save, path)
+        save_atomically(path, cal.save)
     return cal

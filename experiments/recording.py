@@ -86,7 +86,8 @@ def encode(record: Record) -> dict:
                           "position": [float(x) for x in record.position_rad],
                           "velocity": [float(x) for x in record.velocity_rad_s], "effort": []},
                 "goal_velocity": [float(x) for x in record.goal_velocity_rad_s],
-                "torque_enabled": [bool(x) for x in record.torque_enabled]}
+                "torque_enabled": [bool(x) for x in record.torque_enabled],
+                "present_current": [float(x) for x in record.current_A]}
     if isinstance(record, GroundTruth):
         poses = [{"position": _vec(p), "orientation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}}
                  for p, q in zip(record.backbone_W, record.body_quat_xyzw)]
@@ -122,8 +123,10 @@ def decode(schema_name: str, msg: Any) -> Record:
                         np.array([_xyz(m.magnetic_field) for m in msg.mag]).reshape(-1, 3))
     if schema_name.endswith("SpoolState"):
         st = msg.state
+        current = getattr(msg, "present_current", None)
         return SpoolState(_seconds(st.header.stamp), np.array(st.position, dtype=float), np.array(st.velocity, dtype=float),
-                          np.array(msg.goal_velocity, dtype=float), np.array(msg.torque_enabled, dtype=bool))
+                          np.array(msg.goal_velocity, dtype=float), np.array(msg.torque_enabled, dtype=bool),
+                          np.array(current, dtype=float) if current is not None and len(current) else None)
     if schema_name.endswith("GroundTruth"):
         poses = msg.bodies.poses
         return GroundTruth(_seconds(msg.bodies.header.stamp), np.array([_xyz(p.position) for p in poses]).reshape(-1, 3),

@@ -51,6 +51,7 @@ _DEFS = {
         "sensor_msgs/JointState state\n"
         "float64[] goal_velocity  # rad/s, the command\n"
         "bool[] torque_enabled\n"
+        "float64[] present_current  # A, the Present Current register (2.69 mA units)\n"
     ),
     "tdcr_msgs/GroundTruth": (
         "# simulation only: poses[i].position = pivot p_i (world, m), orientation = body i\n"

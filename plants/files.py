@@ -20,3 +20,18 @@ def cache_dir() -> Path:
     path = Path(root)
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def cached_file(kind: str, *key: object, suffix: str = ".npz") -> Path:
+    """The cache file for ``kind`` made from ``key`` (anything with a stable repr): cache_dir()/kind_<hash><suffix>."""
+    import hashlib
+
+    digest = hashlib.sha256(repr(key).encode()).hexdigest()[:16]
+    return cache_dir() / f"{kind}_{digest}{suffix}"
+
+
+def save_atomically(path: Path, save) -> None:
+    """Call ``save(tmp)`` for a temporary sibling of ``path``, then move it into place (no torn cache files)."""
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    save(tmp)
+    os.replace(tmp, path)

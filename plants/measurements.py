@@ -90,6 +90,8 @@ class SpoolState:
     velocity_rad_s : (n_tendons,) present velocity (0.229 rev/min units)
     goal_velocity_rad_s : (n_tendons,) the commanded goal velocity
     torque_enabled : (n_tendons,) Torque Enable register
+    current_A : (n_tendons,) Present Current, A (2.69 mA units), positive while winding against the
+        tendon's pull; zeros when not given (recordings made before it was recorded)
     """
 
     t_s: float
@@ -97,9 +99,12 @@ class SpoolState:
     velocity_rad_s: np.ndarray
     goal_velocity_rad_s: np.ndarray
     torque_enabled: np.ndarray
+    current_A: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        _readonly(self.position_rad, self.velocity_rad_s, self.goal_velocity_rad_s, self.torque_enabled)
+        if self.current_A is None:
+            object.__setattr__(self, "current_A", np.zeros(len(self.position_rad)))
+        _readonly(self.position_rad, self.velocity_rad_s, self.goal_velocity_rad_s, self.torque_enabled, self.current_A)
 
 
 @dataclass(frozen=True, eq=False)

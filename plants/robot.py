@@ -60,6 +60,11 @@ class SpoolConfig:
     # the XM540-W270's own stall torque (10.6 N m) would be ~1 kN here.
     stall_tension_N: float = field(default=30.0, metadata=bounds(0.1, 2000.0, unit="N"))
     velocity_unit_rev_per_min: float = field(default=0.229, metadata=bounds(1e-4, 10.0, unit="rev/min"))
+    # XM540-W270 at 12 V: stall torque 10.6 N m at 4.4 A -> 2.41 N m/A at the horn
+    torque_constant_Nm_per_A: float = field(default=10.6 / 4.4, metadata=bounds(0.01, 100.0, unit="N m/A"))
+    # Present Current register unit (XM540: 2.69 mA); estimate: 5 mA of noise on a reading
+    current_unit_A: float = field(default=0.00269, metadata=bounds(0.0, 1.0, unit="A"))
+    current_noise_A: float = field(default=0.005, metadata=bounds(0.0, 1.0, unit="A"))
 
 
 @dataclass(frozen=True)

@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from plants.files import cache_dir
+from plants.files import cache_dir, save_atomically
 from plants.robot import CoilConfig, RobotConfig
 
 MU0 = 4e-7 * np.pi
@@ -159,9 +158,7 @@ class FastCoilField:
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         table = reference_field_C(grid, self.coil).reshape(*self.shape, 3)
         if path is not None:
-            tmp = path.with_suffix(f".{os.getpid()}.tmp.npy")
-            np.save(tmp, table)
-            os.replace(tmp, path)
+            save_atomically(path, lambda tmp: np.save(tmp, table))
         return table
 
     def inside(self, points_C: np.ndarray) -> np.ndarray:

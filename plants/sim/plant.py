@@ -349,7 +349,17 @@ class SimPlant:
         lay, r = self.index.sensors, self.config.spool.radius_m
         sp = self.spools
         return SpoolState(t_s, sp.reported_position_rad(row[lay.spool_pos] / r), sp.reported_velocity_rad_s(row[lay.spool_vel] / r),
-                          sp.goal_velocity_rad_s.copy(), sp.torque_enabled.copy())
+                          sp.goal_velocity_rad_s.copy(), sp.torque_enabled.copy(), self._present_current_A(row))
+
+    def _present_current_A(self, row: np.ndarray) -> np.ndarray:
+        """The servos' Present Current: the tendon's torque on the horn over the torque constant, with
+        noise, in register units; a torque-off servo draws none."""
+        c = self.config.spool
+        current = self._tension(row[self.index.sensors.tendon_len]) * c.radius_m / c.torque_constant_Nm_per_A
+        current = current + self.rng.normal(0.0, c.current_noise_A, current.shape)
+        if c.current_unit_A > 0:
+            current = np.round(current / c.current_unit_A) * c.current_unit_A
+        return np.where(self.spools.torque_enabled, current, 0.0)
 
     def _run(self, events: list, end_tick: int) -> list[Record]:
         """Simulate through ``end_tick`` and turn these bus events (and truth/spool ticks) into records."""

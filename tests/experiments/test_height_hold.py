@@ -19,8 +19,8 @@ def test_pid_reaches_holds_and_recovers_from_the_load(tmp_path):
     assert abs(true["hold_mean_mm"] - 40.0) + 2 * true["hold_std_mm"] < 2.0
     assert est["load_min_mm"] < 35.0                      # the load really pulled the tip down
     assert est["recovery_time_s"] is not None and abs(est["steady_state_error_mm"]) < 1.0
-    # the true tip sits above the estimate under load (axial compression), by a few mm
-    assert 0.0 < true["steady_state_mm"] - est["steady_state_mm"] < 6.0
+    # on the true height too: the observer shortens its links by the tendons' tension under the load
+    assert true["recovery_time_s"] is not None and abs(true["steady_state_error_mm"]) < 1.0
     assert out.exists() and out.with_suffix(".png").stat().st_size > 10_000
     from experiments.recording import read_recording
 
@@ -52,3 +52,14 @@ def test_mpc_reaches_the_target_faster_than_pid_with_less_overshoot():
     assert mpc["settling_time_s"] is not None and mpc["settling_time_s"] < pid["settling_time_s"]
     stats = mpc_run["solver"]
     assert stats["solves"] > 500 and stats["failures"] == 0
+
+
+def test_without_the_compression_model_the_loaded_tip_reads_low():
+    """The paper's fixed-length chain under ~20 N of tendon tension: the true tip ends mm above the estimate."""
+    from ctrl.env import TendonRobotEnv
+    from experiments.height_hold import run
+
+    env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,), compensate_compression=False)
+    r = run(env=env, out=None)
+    gap = r["true"]["steady_state_mm"] - r["estimated"]["steady_state_mm"]
+    assert 1.5 < gap < 6.0

@@ -153,3 +153,24 @@ def test_spool_states_report_dynamixel_register_resolution(config):
     # the servo followed its 1.3 rad/s goal (profile acceleration first), winding tendon 0
     assert pos[-1, 0] == pytest.approx(1.3 * 1.0 - 1.3**2 / (2 * config.spool.acceleration_limit_rad_s2), abs=0.08)
     assert vel[-1, 0] == pytest.approx(1.3, abs=0.05)
+
+
+def test_present_current_reads_the_tendon_tension_of_torque_on_servos(config):
+    """I = T r / k_t (plus 5 mA noise, 2.69 mA units) while the servo holds; zero while torque-off."""
+    from plants.measurements import GroundTruth, SpoolState
+
+    plant = SimPlant(config, seed=5)
+    plant.set_torque_enabled(np.array([True, False, False, False]))
+    states, truths = [], []
+    while plant.time_s < 4.0:
+        plant.command(np.array([1.5 if plant.time_s < 2.5 else 0.0, 0, 0, 0]))
+        for r in plant.next_frame():
+            (states if isinstance(r, SpoolState) else truths if isinstance(r, GroundTruth) else []).append(r)
+    held = [s for s in states if s.t_s > 3.0]
+    current = np.array([s.current_A for s in held])
+    tension = np.mean([g.tendon_tension_N for g in truths if g.t_s > 3.0], axis=0)
+    sp = config.spool
+    assert tension[0] > 2.0                                   # the tendon is loaded
+    assert np.mean(current[:, 0]) * sp.torque_constant_Nm_per_A / sp.radius_m == pytest.approx(tension[0], rel=0.1)
+    np.testing.assert_array_equal(current[:, 1:], 0.0)
+    np.testing.assert_allclose(current[:, 0] / sp.current_unit_A, np.round(current[:, 0] / sp.current_unit_A), atol=1e-9)
