@@ -83,7 +83,8 @@ class HeightMPC:
         self.v_max = config.spool.velocity_limit_rad_s
         self.a_max = config.spool.acceleration_limit_rad_s2
         self.beta, self.budget_s = beta, budget_s
-        self._solver = self._build(q, r, r_d, overshoot_m)
+        with _quiet_stdout():
+            self._solver = self._build(q, r, r_d, overshoot_m)
         self.reset()
 
     def _build(self, q: float, r: float, r_d: float, overshoot_m: float):
@@ -235,7 +236,8 @@ class ShapeMPC:
         self.a_max = config.spool.acceleration_limit_rad_s2
         self.beta, self.budget_s = beta, budget_s
         self.M = 3 * config.n_modules
-        self._solver = self._build(1.0 / sigma_m**2, r, r_d)
+        with _quiet_stdout():
+            self._solver = self._build(1.0 / sigma_m**2, r, r_d)
         self.target_W = np.zeros((config.n_modules + 1, 3))
         self.reset()
 
