@@ -50,7 +50,41 @@ def frame_period_s(config: RobotConfig) -> float:
     return config.n_boards * (b.block_s + b.block_gap_s) / (1.0 - b.coil_on_s / b.pair_period_s)
 
 
-class HeightMPC:
+class _SolveLog:
+    """What both MPCs keep about their solves: times, failures, overruns, and the timed call itself."""
+
+    budget_s: float
+
+    def _clear_log(self) -> None:
+        self.solve_ms: list[float] = []
+        self.failures = 0
+        self.overruns = 0
+
+    @property
+    def stats(self) -> dict:
+        t = np.array(self.solve_ms) if self.solve_ms else np.zeros(1)
+        return {"solves": len(self.solve_ms), "failures": self.failures, "overruns": self.overruns,
+                "solve_ms_median": round(float(np.median(t)), 3), "solve_ms_p99": round(float(np.percentile(t, 99)), 3)}
+
+    def _timed_solve(self, solver, *args):
+        """The solver's outputs as numpy arrays, or None if it failed, gave non-finite values or overran."""
+        t0 = time.perf_counter()
+        try:
+            with _quiet_stdout() if not self.solve_ms else contextlib.nullcontext():
+                out = [np.asarray(x) for x in solver(*args)]
+            ok = bool(solver.stats().get("success", True)) and all(np.all(np.isfinite(x)) for x in out)
+        except RuntimeError:
+            ok, out = False, None
+        elapsed = time.perf_counter() - t0
+        self.solve_ms.append(1e3 * elapsed)
+        if ok and elapsed <= self.budget_s:
+            return out
+        self.failures += not ok
+        self.overruns += ok and elapsed > self.budget_s
+        return None
+
+
+class HeightMPC(_SolveLog):
     """Tip-height MPC on one tendon (the Policy protocol: ``reset``, ``act``).
 
     Parameters
@@ -129,15 +163,7 @@ class HeightMPC:
         self._plan_v = np.zeros(self.H)
         self._plan_s: np.ndarray | None = None
         self._pred_h: float | None = None
-        self.solve_ms: list[float] = []
-        self.failures = 0
-        self.overruns = 0
-
-    @property
-    def stats(self) -> dict:
-        t = np.array(self.solve_ms) if self.solve_ms else np.zeros(1)
-        return {"solves": len(self.solve_ms), "failures": self.failures, "overruns": self.overruns,
-                "solve_ms_median": round(float(np.median(t)), 3), "solve_ms_p99": round(float(np.percentile(t, 99)), 3)}
+        self._clear_log()
 
     def command(self, h_m: float, spool_rad: float) -> float:
         """The spool velocity for a measured height and spool position (relative to the reference)."""
@@ -154,28 +180,15 @@ class HeightMPC:
         s_bar = np.maximum(s_bar, 0.0)
         v0 = np.concatenate([self._plan_v[1:], [self._plan_v[-1]]])
         s_init = spool_rad + self.dt * np.concatenate([[0.0], np.cumsum(np.concatenate([[self.v_rad_s], v0[:-1]]))])
-        t0 = time.perf_counter()
-        ok = True
-        try:
-            quiet = _quiet_stdout() if not self.solve_ms else contextlib.nullcontext()
-            with quiet:
-                v, s, h, _ = self._solver(spool_rad, h_m, self.v_rad_s, self.map.height(s_bar), self.map.slope(s_bar),
-                                          s_bar, self.d_m, self.target_m, v0, s_init, np.full(self.H + 1, h_m),
-                                          np.zeros(self.H))
-            ok = bool(self._solver.stats().get("success", True))
-            v, s, h = (np.asarray(x).reshape(-1) for x in (v, s, h))
-            ok = ok and np.all(np.isfinite(v))
-        except RuntimeError:
-            ok = False
-        elapsed = time.perf_counter() - t0
-        self.solve_ms.append(1e3 * elapsed)
-        if ok and elapsed <= self.budget_s:
+        out = self._timed_solve(self._solver, spool_rad, h_m, self.v_rad_s, self.map.height(s_bar),
+                                self.map.slope(s_bar), s_bar, self.d_m, self.target_m, v0, s_init,
+                                np.full(self.H + 1, h_m), np.zeros(self.H))
+        if out is not None:
+            v, s, h = (x.reshape(-1) for x in out[:3])
             self._plan_v, self._plan_s = v, s
             cmd = float(v[0])
             self._pred_h = float(h[1])
         else:
-            self.failures += not ok
-            self.overruns += ok and elapsed > self.budget_s
             cmd = self._safe(spool_rad)
             self._plan_v = np.full(self.H, cmd)
             self._plan_s = np.full(self.H + 1, spool_rad)
@@ -202,7 +215,7 @@ class HeightMPC:
         return action
 
 
-class ShapeMPC:
+class ShapeMPC(_SolveLog):
     """Backbone-shape MPC with all four tendons, as two mirrored pairs (``ctrl/shape_model.py``).
 
     Each step one QP over H frames (qpOASES via casadi's Opti, warm-started):
@@ -272,11 +285,7 @@ class ShapeMPC:
         self._plan_w = np.zeros((2, self.H))
         self._plan_a: np.ndarray | None = None
         self._pred: np.ndarray | None = None
-        self.solve_ms: list[float] = []
-        self.failures = 0
-        self.overruns = 0
-
-    stats = HeightMPC.stats
+        self._clear_log()
 
     @staticmethod
     def pulls(spool_rad: np.ndarray) -> np.ndarray:
@@ -303,24 +312,14 @@ class ShapeMPC:
         J = [self.map.jacobian(*a_bar[:, k])[1:].reshape(self.M, 2) for k in range(self.H)]
         w0 = np.concatenate([self._plan_w[:, 1:], self._plan_w[:, -1:]], axis=1)
         a_init = np.concatenate([a_now[:, None], a_bar], axis=1)
-        t0 = time.perf_counter()
-        try:
-            quiet = _quiet_stdout() if not self.solve_ms else contextlib.nullcontext()
-            with quiet:
-                w, a = self._solver(a_now, self.w, P, a_bar, *J, self.d, self.target_W[1:].reshape(-1), w0, a_init)
-            w, a = np.asarray(w), np.asarray(a)
-            ok = bool(self._solver.stats().get("success", True)) and np.all(np.isfinite(w))
-        except RuntimeError:
-            ok = False
-        elapsed = time.perf_counter() - t0
-        self.solve_ms.append(1e3 * elapsed)
-        if ok and elapsed <= self.budget_s:
+        out = self._timed_solve(self._solver, a_now, self.w, P, a_bar, *J, self.d, self.target_W[1:].reshape(-1),
+                                w0, a_init)
+        if out is not None:
+            w, a = out
             self._plan_w, self._plan_a = w, a
             cmd = w[:, 0]
             self._pred = P[:, 0] + J[0] @ (a[:, 1] - a_bar[:, 0]) + self.d
         else:
-            self.failures += not ok
-            self.overruns += ok and elapsed > self.budget_s
             step = self.a_max * self.dt
             cmd = np.sign(self.w) * np.maximum(0.0, np.abs(self.w) - step)
             self._plan_w = np.tile(cmd[:, None], (1, self.H))
