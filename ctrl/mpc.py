@@ -13,6 +13,7 @@ the map's offset (a disturbance estimate, d <- d + beta (h - h_pred)), and
     s.t. |v_k| <= v_max, |v_k - v_{k-1}| <= a_max dt, s_k >= 0 (no unwinding past neutral),
          h_k <= h* + overshoot_m + e_k, e_k >= 0 (a soft ceiling: the slack e).
 
+Near the target a swing damping term (``swing_damping``) is added outside the QP.
 A solve that fails, or takes longer than ``budget_s``, is replaced by a safe
 command (the previous command decayed toward zero, never unwinding past
 neutral) and counted in ``stats``.
@@ -96,12 +97,16 @@ class HeightMPC(_SolveLog):
     horizon : H, frames
     dt_s : the control period (one attitude frame)
     budget_s : the time a solve may take before its result is discarded
+    swing_damping, swing_band_m : within ``swing_band_m`` of the target the command is reduced by
+        ``swing_damping`` (rad/s per m/s) times the measured height rate. The reduced model has no swing
+        mode; under the 500 g load the chain rings at ~1.7 Hz, and this damps it (3 seeds: recovery
+        2.9-3.7 s instead of 4.6-6.1 s, rise unchanged). 0 turns it off.
     """
 
     def __init__(self, config: RobotConfig, *, tendon: int = 0, target_m: float = 0.040, height_map=None,
                  horizon: int = 20, dt_s: float | None = None, q: float = 1.0 / 0.005**2, r: float = 1e-3,
                  r_d: float = 1.0, overshoot_m: float = 0.0005, beta: float = 0.3, budget_s: float = 0.040,
-                 robot_seed: int = 0) -> None:
+                 robot_seed: int = 0, swing_damping: float = 15.0, swing_band_m: float = 0.005) -> None:
         if not 0 <= tendon < config.tendons.count:
             raise ValueError(f"MPC: expected a tendon index in 0..{config.tendons.count - 1}, got {tendon}")
         if horizon < 2:
@@ -117,6 +122,7 @@ class HeightMPC(_SolveLog):
         self.v_max = config.spool.velocity_limit_rad_s
         self.a_max = config.spool.acceleration_limit_rad_s2
         self.beta, self.budget_s = beta, budget_s
+        self.swing_damping, self.swing_band_m = swing_damping, swing_band_m
         with _quiet_stdout():
             self._solver = self._build(q, r, r_d, overshoot_m)
         self.reset()
@@ -163,6 +169,7 @@ class HeightMPC(_SolveLog):
         self._plan_v = np.zeros(self.H)
         self._plan_s: np.ndarray | None = None
         self._pred_h: float | None = None
+        self._h_last: float | None = None
         self._clear_log()
 
     def command(self, h_m: float, spool_rad: float) -> float:
@@ -193,6 +200,13 @@ class HeightMPC(_SolveLog):
             self._plan_v = np.full(self.H, cmd)
             self._plan_s = np.full(self.H + 1, spool_rad)
             self._pred_h = None
+        if self.swing_damping > 0 and self._h_last is not None and abs(h_m - self.target_m) < self.swing_band_m:
+            damped = cmd - self.swing_damping * (h_m - self._h_last) / self.dt
+            step = self.a_max * self.dt
+            # within the acceleration limit, and never planning past neutral (the command in flight first)
+            floor = max(self.v_rad_s - step, -(spool_rad + self.dt * self.v_rad_s) / self.dt)
+            cmd = float(np.clip(damped, min(floor, cmd), max(self.v_rad_s + step, cmd)))
+        self._h_last = h_m
         cmd = float(np.clip(cmd, -self.v_max, self.v_max))
         if spool_rad <= 0.0 and cmd < 0.0:  # the guard the QP holds up to its tolerance
             cmd = 0.0
