@@ -16,16 +16,21 @@ def mpc_height_solve(quick: bool = False) -> list[dict]:
     obs, _ = env.reset(seed=0)
     mpc = HeightMPC(env.config, tendon=0, target_m=0.040)
     steps = 150 if quick else 600
+    act_ms = []
     for k in range(steps):
         if k == steps // 2:
             obs["target_height_m"][:] = 0.060  # a second step, so that the constraints engage again
+        t0 = time.perf_counter()
         action = mpc.act(obs)
+        act_ms.append(1e3 * (time.perf_counter() - t0))
         target = obs["target_height_m"].copy()
         obs, *_ = env.step(action)
         obs["target_height_m"][:] = target
     t = np.array(mpc.solve_ms[1:])  # the first solve builds qpOASES' workspace
     return [{"name": "mpc_height_solve_ms_median", "value": float(np.median(t)), "unit": f"ms per step, N = 9, {len(t)} steps"},
-            {"name": "mpc_height_solve_ms_p99", "value": float(np.percentile(t, 99)), "unit": "ms per step, N = 9"}]
+            {"name": "mpc_height_solve_ms_p99", "value": float(np.percentile(t, 99)), "unit": "ms per step, N = 9"},
+            {"name": "mpc_height_step_ms_median", "value": float(np.median(act_ms[1:])),
+             "unit": "ms per step, N = 9, the whole act(): linearizing the map and the solve"}]
 
 
 def env_steps(quick: bool = False) -> list[dict]:
@@ -76,13 +81,19 @@ def mpc_shape_solve(quick: bool = False) -> list[dict]:
     env = gym.make("tdcr/ShapeHold-v0")
     mpc = ShapeMPC(env.unwrapped.config)
     times: list[float] = []
+    steps: list[float] = []
     for episode in range(1 if quick else 3):
         obs, _ = env.reset(seed=episode)
         mpc.reset()
         for _ in range(100 if quick else 200):
-            obs, *_ = env.step(mpc.act(obs))
+            t0 = time.perf_counter()
+            action = mpc.act(obs)
+            steps.append(1e3 * (time.perf_counter() - t0))
+            obs, *_ = env.step(action)
         times.extend(mpc.solve_ms[1:])
     env.close()
-    t = np.array(times)
+    t, s = np.array(times), np.array(steps[1:])
     return [{"name": "mpc_shape_solve_ms_median", "value": float(np.median(t)), "unit": f"ms per step, N = 9, {len(t)} steps"},
-            {"name": "mpc_shape_solve_ms_p99", "value": float(np.percentile(t, 99)), "unit": "ms per step, N = 9"}]
+            {"name": "mpc_shape_solve_ms_p99", "value": float(np.percentile(t, 99)), "unit": "ms per step, N = 9"},
+            {"name": "mpc_shape_step_ms_median", "value": float(np.median(s)),
+             "unit": "ms per step, N = 9, the whole act(): linearizing the model and the solve"}]

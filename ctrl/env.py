@@ -27,6 +27,7 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
+from estimation.chain import joint_bends_rad
 from estimation.compression import LinkCompression
 from estimation.estimate import Estimate
 from plants.measurements import GroundTruth, SpoolState
@@ -195,6 +196,9 @@ class TendonRobotEnv(gym.Env):
         self.spool_reference_rad = np.zeros(self.config.tendons.count)
         self._at_limit_s = np.zeros(self.config.n_modules)
         self.faults = 0
+        self.t0_s = 0.0
+        self._to_base = Rotation.identity()
+        self.target = 0.0 if self.task == "height" else np.zeros((self.config.n_modules + 1, 3))
         # q^0 capture (the observer's first frames) and the settle at zero command
         settle: list[np.ndarray] = []
         while self._estimate is None or self._estimate.t_s < self.settle_s:
@@ -203,6 +207,8 @@ class TendonRobotEnv(gym.Env):
                 settle.append(self._spool.copy())
         self.spool_reference_rad = np.median(settle, axis=0)
         self.t0_s = self._estimate.t_s
+        # the robot's base frame (tendon 0 toward +x): the observer's world turned by the base's heading at q^0
+        self._to_base = Rotation.from_rotvec([0.0, 0.0, -self._base_heading_rad()])
         self.target = self._draw_target(options or {})
         return self._observation(), self._info()
 
@@ -279,33 +285,32 @@ class TendonRobotEnv(gym.Env):
     def _observation(self) -> dict:
         e = self._estimate
         reach = self.config.n_modules * self.config.pivot_spacing_m
-        # in the robot's base frame (tendon 0 toward +x): the observer's world turned by the base's heading
-        to_base = Rotation.from_rotvec([0.0, 0.0, -self._base_heading_rad()])
         obs = {
-            "backbone_m": np.clip(to_base.apply(np.array(e.backbone_W)), -reach, reach).astype(np.float32),
-            "directions": np.clip(to_base.apply(np.array(e.directions_W)), -1.0, 1.0).astype(np.float32),
+            "backbone_m": np.clip(self._backbone_base_m(), -reach, reach).astype(np.float32),
+            "directions": np.clip(self._to_base.apply(np.array(e.directions_W)), -1.0, 1.0).astype(np.float32),
             "tip_height_m": np.array([np.clip(e.tip_height_m, 0.0, 2 * reach)], dtype=np.float32),
             "spool_rad": np.clip(self._spool - self.spool_reference_rad, -1e3, 1e3).astype(np.float32),
-            "time_s": np.array([np.clip(e.t_s - getattr(self, "t0_s", e.t_s), 0.0, MAX_TIME_S)], dtype=np.float32),
+            "time_s": np.array([np.clip(e.t_s - self.t0_s, 0.0, MAX_TIME_S)], dtype=np.float32),
         }
         if self.task == "height":
-            obs["target_height_m"] = np.array([self.target if hasattr(self, "target") else 0.0], dtype=np.float32)
+            obs["target_height_m"] = np.array([self.target], dtype=np.float32)
         else:
-            target = self.target if hasattr(self, "target") else np.zeros((self.config.n_modules + 1, 3))
-            obs["target_backbone_m"] = np.clip(target, -reach, reach).astype(np.float32)
+            obs["target_backbone_m"] = np.clip(self.target, -reach, reach).astype(np.float32)
         return obs
 
+    def _backbone_base_m(self) -> np.ndarray:
+        """The estimated backbone in the robot's base frame (where the shape targets live)."""
+        return self._to_base.apply(np.array(self._estimate.backbone_W))
+
     def _reward(self) -> float:
-        e = self._estimate
         if self.task == "height":
-            return float(height_reward(e.tip_height_m, self.target))
-        return shape_reward(e.backbone_W, self.target)
+            return float(height_reward(self._estimate.tip_height_m, self.target))
+        return shape_reward(self._backbone_base_m(), self.target)
 
     def _safety(self, dt_s: float, fault: str | None) -> tuple[bool, str | None]:
         if fault is not None:
             return True, f"plant fault: {fault}"
-        u = np.vstack([[0.0, 0.0, -1.0], self._estimate.directions_W])
-        bends = np.arccos(np.clip(np.sum(u[1:] * u[:-1], axis=1), -1.0, 1.0))
+        bends = joint_bends_rad(self._estimate.directions_W)
         # a joint pressed into its stop: past the per-axis limit by the margin the stop only yields under
         # force (it holds within ~1 deg when merely reached; ~4 deg with the servo stalled)
         at_limit = bends >= self.config.bend_limit_rad + np.radians(STOP_MARGIN_DEG)

@@ -67,6 +67,10 @@ class _SolveLog:
         return {"solves": len(self.solve_ms), "failures": self.failures, "overruns": self.overruns,
                 "solve_ms_median": round(float(np.median(t)), 3), "solve_ms_p99": round(float(np.percentile(t, 99)), 3)}
 
+    def _decayed(self, v):
+        """The safe command after a failed or late solve: the last one, shrunk within the acceleration limit."""
+        return np.sign(v) * np.maximum(0.0, np.abs(v) - self.a_max * self.dt)
+
     def _timed_solve(self, solver, *args):
         """The solver's outputs as numpy arrays, or None if it failed, gave non-finite values or overran."""
         t0 = time.perf_counter()
@@ -145,11 +149,10 @@ class HeightMPC(_SolveLog):
         cost = 0
         for k in range(H):
             # one frame of dead time: the command sent now acts from the next frame on
-            applied = p_v0 if k == 0 else v[k - 1]
-            opti.subject_to(s[k + 1] == s[k] + dt * applied)
+            prev = p_v0 if k == 0 else v[k - 1]
+            opti.subject_to(s[k + 1] == s[k] + dt * prev)
             h_ss = p_g[k] + p_G[k] * (s[k + 1] - p_sbar[k]) + p_d
             opti.subject_to(h[k + 1] == h[k] + a * (h_ss - h[k]))
-            prev = p_v0 if k == 0 else v[k - 1]
             opti.subject_to(opti.bounded(-self.a_max * dt, v[k] - prev, self.a_max * dt))
             opti.subject_to(h[k + 1] <= p_target + overshoot_m + e[k])
             cost += q * (h[k + 1] - p_target) ** 2 + r * v[k] ** 2 + r_d * (v[k] - prev) ** 2
@@ -159,7 +162,6 @@ class HeightMPC(_SolveLog):
         opti.subject_to(e >= 0.0)
         opti.minimize(cost)
         opti.solver("qpoases", {"printLevel": "none", "error_on_fail": False, "sparse": True})
-        self._opti_vars = (v, s, h, e)
         return opti.to_function("height_mpc", [p_s0, p_h0, p_v0, p_g, p_G, p_sbar, p_d, p_target, v, s, h, e],
                                 [v, s, h, e])
 
@@ -215,8 +217,7 @@ class HeightMPC(_SolveLog):
 
     def _safe(self, spool_rad: float) -> float:
         """Decay the last command toward zero within the acceleration limit; never unwind past neutral."""
-        step = self.a_max * self.dt
-        v = float(np.sign(self.v_rad_s) * max(0.0, abs(self.v_rad_s) - step))
+        v = float(self._decayed(self.v_rad_s))
         return 0.0 if (spool_rad <= 0.0 and v < 0) else v
 
     def act(self, observation: dict) -> np.ndarray:
@@ -282,9 +283,8 @@ class ShapeMPC(_SolveLog):
         opti.subject_to(a[:, 0] == p_a0)
         cost = 0
         for k in range(H):
-            applied = p_w0 if k == 0 else w[:, k - 1]
-            opti.subject_to(a[:, k + 1] == a[:, k] + dt * applied)
-            prev = p_w0 if k == 0 else w[:, k - 1]
+            prev = p_w0 if k == 0 else w[:, k - 1]   # one frame of dead time, as in the height MPC
+            opti.subject_to(a[:, k + 1] == a[:, k] + dt * prev)
             opti.subject_to(opti.bounded(-self.a_max * dt, w[:, k] - prev, self.a_max * dt))
             p = p_P[:, k] + p_J[k] @ (a[:, k + 1] - p_abar[:, k]) + p_d
             cost += q * ca.sumsqr(p - p_target) + r * ca.sumsqr(w[:, k]) + r_d * ca.sumsqr(w[:, k] - prev)
@@ -322,8 +322,8 @@ class ShapeMPC(_SolveLog):
         if self._plan_a is None:
             self._plan_a = np.tile(a_now[:, None], (1, self.H + 1))
         a_bar = np.concatenate([self._plan_a[:, 2:], self._plan_a[:, -1:]], axis=1)
-        P = np.column_stack([self.map.backbone(*a_bar[:, k])[1:].reshape(-1) for k in range(self.H)])
-        J = [self.map.jacobian(*a_bar[:, k])[1:].reshape(self.M, 2) for k in range(self.H)]
+        P = self.map.backbones(a_bar[0], a_bar[1])[:, 1:].reshape(self.H, self.M).T
+        J = list(self.map.jacobians(a_bar[0], a_bar[1])[:, 1:].reshape(self.H, self.M, 2))
         w0 = np.concatenate([self._plan_w[:, 1:], self._plan_w[:, -1:]], axis=1)
         a_init = np.concatenate([a_now[:, None], a_bar], axis=1)
         out = self._timed_solve(self._solver, a_now, self.w, P, a_bar, *J, self.d, self.target_W[1:].reshape(-1),
@@ -334,8 +334,7 @@ class ShapeMPC(_SolveLog):
             cmd = w[:, 0]
             self._pred = P[:, 0] + J[0] @ (a[:, 1] - a_bar[:, 0]) + self.d
         else:
-            step = self.a_max * self.dt
-            cmd = np.sign(self.w) * np.maximum(0.0, np.abs(self.w) - step)
+            cmd = self._decayed(self.w)
             self._plan_w = np.tile(cmd[:, None], (1, self.H))
             self._plan_a = None
             self._pred = None

@@ -46,35 +46,48 @@ class BendMap:
     def n_joints(self) -> int:
         return self.bend_rad.shape[1]
 
-    def bends(self, pull_rad: float) -> np.ndarray:
-        """theta_j for a signed pull (odd in a), (N,)."""
-        a = abs(float(pull_rad))
-        th = np.array([np.interp(a, self.pull_rad, self.bend_rad[:, j]) for j in range(self.n_joints)])
-        return np.sign(pull_rad) * th
+    def bends(self, pull_rad) -> np.ndarray:
+        """theta_j for signed pulls (odd in a): (N,) for one pull, (B, N) for B of them."""
+        a = np.asarray(pull_rad, dtype=float)
+        pos = np.interp(np.abs(a), self.pull_rad, np.arange(len(self.pull_rad), dtype=float))
+        lo = np.minimum(pos.astype(int), len(self.pull_rad) - 2)
+        frac = (pos - lo)[..., None]
+        th = (1.0 - frac) * self.bend_rad[lo] + frac * self.bend_rad[lo + 1]
+        return np.sign(a)[..., None] * th
+
+    def backbones(self, a_x: np.ndarray, a_y: np.ndarray) -> np.ndarray:
+        """Backbone points (B, N + 1, 3) for B pairs of pulls (eq:backbone over the composed joint rotations)."""
+        a_x, a_y = np.atleast_1d(a_x).astype(float), np.atleast_1d(a_y).astype(float)
+        rv = self.bends(a_x)[..., None] * np.array([0.0, -1.0, 0.0]) + self.bends(a_y)[..., None] * np.array([1.0, 0.0, 0.0])
+        u = np.empty((len(a_x), self.n_joints, 3))
+        R = Rotation.identity(len(a_x))
+        for j in range(self.n_joints):  # sequential along the chain, vectorized over the B shapes
+            R = R * Rotation.from_rotvec(rv[:, j])
+            u[:, j] = R.apply([0.0, 0.0, -1.0])
+        return np.concatenate([np.zeros((len(a_x), 1, 3)), self.pivot_spacing_m * np.cumsum(u, axis=1)], axis=1)
 
     def backbone(self, a_x: float, a_y: float) -> np.ndarray:
-        """Backbone points (N + 1, 3) for the two pairs' pulls (eq:backbone over the composed joint rotations)."""
-        rv = np.outer(self.bends(a_x), [0.0, -1.0, 0.0]) + np.outer(self.bends(a_y), [1.0, 0.0, 0.0])
-        R = Rotation.identity()
-        u = np.empty((self.n_joints, 3))
-        for j in range(self.n_joints):
-            R = R * Rotation.from_rotvec(rv[j])
-            u[j] = R.apply([0.0, 0.0, -1.0])
-        return np.vstack([np.zeros(3), self.pivot_spacing_m * np.cumsum(u, axis=0)])
+        """Backbone points (N + 1, 3) for one pair of pulls."""
+        return self.backbones(a_x, a_y)[0]
 
-    def jacobian(self, a_x: float, a_y: float, step_rad: float = 0.02) -> np.ndarray:
-        """d(backbone)/d(a_x, a_y) by central differences, (N + 1, 3, 2).
+    def jacobians(self, a_x: np.ndarray, a_y: np.ndarray, step_rad: float = 0.02) -> np.ndarray:
+        """d(backbone)/d(a_x, a_y) by central differences, (B, N + 1, 3, 2).
 
         Inside the slack (|a| below :attr:`slack_rad`) the step reaches past it, so that the
         planner still sees which way a pull bends the chain.
         """
-        cols = []
-        for axis, a in enumerate((a_x, a_y)):
-            h = max(step_rad, self.slack_rad - abs(a))
-            d = np.zeros(2)
-            d[axis] = h
-            cols.append((self.backbone(a_x + d[0], a_y + d[1]) - self.backbone(a_x - d[0], a_y - d[1])) / (2 * h))
-        return np.stack(cols, axis=-1)
+        a_x, a_y = np.atleast_1d(a_x).astype(float), np.atleast_1d(a_y).astype(float)
+        hx = np.maximum(step_rad, self.slack_rad - np.abs(a_x))
+        hy = np.maximum(step_rad, self.slack_rad - np.abs(a_y))
+        p = self.backbones(np.concatenate([a_x + hx, a_x - hx, a_x, a_x]), np.concatenate([a_y, a_y, a_y + hy, a_y - hy]))
+        b = len(a_x)
+        dx = (p[:b] - p[b:2 * b]) / (2 * hx)[:, None, None]
+        dy = (p[2 * b:3 * b] - p[3 * b:]) / (2 * hy)[:, None, None]
+        return np.stack([dx, dy], axis=-1)
+
+    def jacobian(self, a_x: float, a_y: float, step_rad: float = 0.02) -> np.ndarray:
+        """d(backbone)/d(a_x, a_y) at one pair of pulls, (N + 1, 3, 2)."""
+        return self.jacobians(a_x, a_y, step_rad)[0]
 
     @property
     def slack_rad(self) -> float:

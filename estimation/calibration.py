@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from estimation.chain import angle_between
 from plants.files import require_file
 
 #: version of the saved robot calibration (docs/calibration.md)
@@ -147,8 +148,7 @@ def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
         starts = [np.concatenate([starts[0], [d]]) for d in np.radians(np.arange(-180, 180, 45))]
     best = min((least_squares(residual, p0, method="lm") for p0 in starts), key=lambda sol: sol.cost)
     A_fit, dpsi = unpack(best.x)
-    s, c = sin_cos(best.x)
-    return A_fit, float(np.angle(np.exp(1j * dpsi))), float(np.sqrt(np.mean(np.arctan2(s, c) ** 2)))
+    return A_fit, float(np.angle(np.exp(1j * dpsi))), alignment_rms(model, dB_S, Q_parent, u_q, A_fit, W=W, dpsi_rad=dpsi)
 
 
 def alignment_rms(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, A: np.ndarray, *,
@@ -156,8 +156,7 @@ def alignment_rms(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
     """RMS angle (rad) between M_e f(A W dB) and the parent-frame targets, for a given A and heading offset."""
     x = np.asarray(dB_S, dtype=float) @ (np.eye(3) if W is None else W).T
     v = model.child_direction(x @ np.asarray(A).T)
-    t = parent_frame_targets(Q_parent, u_q, dpsi_rad)
-    return float(np.sqrt(np.mean(np.arctan2(np.linalg.norm(np.cross(v, t), axis=1), np.sum(v * t, axis=1)) ** 2)))
+    return float(np.sqrt(np.mean(angle_between(v, parent_frame_targets(Q_parent, u_q, dpsi_rad)) ** 2)))
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,18 @@ def tip_height_m(directions: np.ndarray, pivot_spacing_m: float, rest_length_m: 
     return float(np.sum(rest_length_m + pivot_spacing_m * u[:, 2]))
 
 
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between unit vectors along the last axis, rad (robust near 0 and pi)."""
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    return np.arctan2(cross, np.sum(a * b, axis=-1))
+
+
+def joint_bends_rad(directions: np.ndarray) -> np.ndarray:
+    """(N,) angle of each joint direction to its parent's (joint 1 to the base's e), rad."""
+    u = np.asarray(directions, dtype=float)
+    return angle_between(u, np.vstack([E_AXIS, u[:-1]]))
+
+
 def mean_rotation(quats_xyzw: np.ndarray) -> np.ndarray:
     """Chordal mean of rotations sampled over time, (t, n, 4) -> (n, 4) (for q^0 capture)."""
     return np.array([Rotation.from_quat(quats_xyzw[:, b]).mean().as_quat() for b in range(quats_xyzw.shape[1])])

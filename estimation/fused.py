@@ -220,8 +220,7 @@ class FusedObserver:
 
     def _remove_headings(self, u: np.ndarray) -> np.ndarray:
         """Rz(-psi_i) u_i for every joint (N, 3)."""
-        c, s = np.cos(self.heading[1:]), np.sin(self.heading[1:])
-        return np.column_stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1], u[:, 2]])
+        return about_z(-self.heading[1:]).apply(u)
 
     def _directions(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """This frame's joint directions (N, 3) and their covariance (N, 3, 3): eq:eskf-state."""

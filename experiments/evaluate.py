@@ -44,6 +44,13 @@ def markdown_table(result: dict, metric: str) -> str:
     return head + "\n".join(rows) + "\n"
 
 
+def observe(variant: str, config: RobotConfig, model, calibration: RobotCalibration, records: list, init_s: float):
+    """The observer ``variant`` fed every record (its window ending with the lead-in); it and its estimates after
+    ``init_s``."""
+    obs = make_observer(variant, config, joint_model=model, calibration=calibration, init_s=max(0.0, init_s - 1.0))
+    return obs, [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
+
+
 def drift_runs(config: RobotConfig, model, calibration: RobotCalibration, seed: int, init_s: float,
                durations_s: dict[str, float], bar=None) -> dict[str, dict[str, float]]:
     """The paper's drift columns: each variant's tip drift per 50 s (:func:`drift_mm_per_50s`) on the
@@ -56,8 +63,7 @@ def drift_runs(config: RobotConfig, model, calibration: RobotCalibration, seed: 
         plant = sc.make_plant(config, 7000 + seed, robot_seed=seed)
         records = [r for frame in sc.frames(plant, init_s + seconds) for r in frame]
         for v in VARIANTS:
-            obs = make_observer(v, config, joint_model=model, calibration=calibration, init_s=max(0.0, init_s - 1.0))
-            est = [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
+            _, est = observe(v, config, model, calibration, records, init_s)
             out[v][name] = round(drift_mm_per_50s(est), 2)
         if bar is not None:
             bar.update(1)
@@ -110,8 +116,7 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
                 records = [r for frame in sc.frames(plant, init_s + seconds) for r in frame]
                 truth = [r for r in records if isinstance(r, GroundTruth) and r.t_s >= init_s]
                 for v in VARIANTS:
-                    obs = make_observer(v, config, joint_model=model, calibration=calibration, init_s=max(0.0, init_s - 1.0))
-                    est = [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
+                    obs, est = observe(v, config, model, calibration, records, init_s)
                     s = score(est, truth)
                     if v == "fused":
                         fix_errors.append(fix_errors_deg([f for f in obs.fixes if f[0] >= init_s], truth,

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from estimation.chain import angle_between
 from estimation.estimate import Estimate
 from plants.measurements import GroundTruth
 
@@ -49,10 +50,9 @@ def fit_heading_rad(est_dirs: np.ndarray, true_dirs: np.ndarray) -> float:
     return float(np.arctan2(s, c))
 
 
-def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angle between unit vectors along the last axis, rad."""
-    cross = np.linalg.norm(np.cross(a, b), axis=-1)
-    return np.arctan2(cross, np.sum(a * b, axis=-1))
+def _rounded(fields: dict, digits: int) -> dict:
+    """A report's fields with floats rounded."""
+    return {k: (round(v, digits) if isinstance(v, float) else v) for k, v in fields.items()}
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ class Scores:
     frames: int
 
     def as_dict(self) -> dict:
-        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+        return _rounded(self.__dict__, 4)
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,7 @@ class MagneticErrors:
     fixes: int
 
     def as_dict(self) -> dict:
-        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+        return _rounded(self.__dict__, 3)
 
 
 def fix_errors_deg(fixes, truth: list[GroundTruth], aligned: Aligned) -> np.ndarray:

@@ -87,3 +87,14 @@ def test_vector_envs_step_in_lockstep(vector_cls):
     assert reward.shape == (2,) and obs["tip_height_m"].shape == (2, 1)
     assert not np.any(terminated)
     envs.close()
+
+
+def test_shape_reward_compares_the_observed_backbone_with_its_target():
+    """Both in the robot's base frame: the reward is the pure function of what the observation shows."""
+    env = gym.make("tdcr/ShapeHold-v0", observer="quaternion")
+    obs, _ = env.reset(seed=2)
+    for _ in range(30):   # bend toward tendon 0 (its antagonist paying out), so that the frame matters
+        obs, reward, *_ = env.step(np.array([2.0, 0.0, -2.0, 0.0], dtype=np.float32))
+    assert obs["backbone_m"][-1, 0] > 0.02                    # toward +x, tendon 0's side, in the base frame
+    assert reward == pytest.approx(shape_reward(obs["backbone_m"], obs["target_backbone_m"]), abs=1e-3)
+    env.close()

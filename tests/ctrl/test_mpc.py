@@ -146,3 +146,26 @@ def test_shape_mpc_in_the_simulated_robot_reaches_a_reachable_target():
     assert start > 0.02 and rmse(info["true_backbone_m"]) < 0.004     # from centimetres to a few mm, on the truth
     assert mpc.stats["failures"] == 0
     env.close()
+
+
+def test_batched_shape_model_equals_a_joint_by_joint_reference():
+    """backbones() composes the joints for many shapes at once; one shape at a time, joint by joint, agrees."""
+    from scipy.spatial.transform import Rotation
+
+    _, bm = _bend_map()
+
+    def reference(a_x, a_y):
+        def theta(a):
+            return np.sign(a) * np.array([np.interp(abs(a), bm.pull_rad, bm.bend_rad[:, j]) for j in range(bm.n_joints)])
+
+        R, u = Rotation.identity(), []
+        for w in np.outer(theta(a_x), [0, -1.0, 0]) + np.outer(theta(a_y), [1.0, 0, 0]):
+            R = R * Rotation.from_rotvec(w)
+            u.append(R.apply([0, 0, -1.0]))
+        return np.vstack([np.zeros(3), bm.pivot_spacing_m * np.cumsum(u, axis=0)])
+
+    pulls = np.array([[0.0, 0.0], [1.3, -2.2], [-4.9, 0.4], [6.0, 1.0], [0.3, -0.1]])
+    batch = bm.backbones(pulls[:, 0], pulls[:, 1])
+    for k, (a_x, a_y) in enumerate(pulls):
+        np.testing.assert_allclose(batch[k], reference(a_x, a_y), atol=1e-15)
+    np.testing.assert_allclose(bm.jacobians(pulls[:, 0], pulls[:, 1])[1], bm.jacobian(1.3, -2.2), atol=1e-15)
