@@ -12,16 +12,16 @@ from typing import Callable
 
 #: benchmark name -> (module, function); a function may return several results
 REGISTRY: dict[str, tuple[str, str]] = {
-    "sim_rtf_n9": ("benchmarks.sim", "sim_rtf_n9"),
-    "sim_rtf_n32": ("benchmarks.sim", "sim_rtf_n32"),
-    "coil_field_evals_per_s": ("benchmarks.coil", "coil_field"),
-    "quaternion_update_us": ("benchmarks.observer", "quaternion_update"),
-    "observer_update_us": ("benchmarks.observer", "fused_update"),
-    "replay_frames_per_s": ("benchmarks.replay", "replay_frames"),
-    "mpc_height_solve_ms": ("benchmarks.control", "mpc_height_solve"),
-    "mpc_shape_solve_ms": ("benchmarks.control", "mpc_shape_solve"),
-    "env_steps_per_s": ("benchmarks.control", "env_steps"),
-    "vector_env_steps_per_s": ("benchmarks.control", "vector_env_steps"),
+    "sim_rtf_n9": ("tdcr.benchmarks.sim", "sim_rtf_n9"),
+    "sim_rtf_n32": ("tdcr.benchmarks.sim", "sim_rtf_n32"),
+    "coil_field_evals_per_s": ("tdcr.benchmarks.coil", "coil_field"),
+    "quaternion_update_us": ("tdcr.benchmarks.observer", "quaternion_update"),
+    "observer_update_us": ("tdcr.benchmarks.observer", "fused_update"),
+    "replay_frames_per_s": ("tdcr.benchmarks.replay", "replay_frames"),
+    "mpc_height_solve_ms": ("tdcr.benchmarks.control", "mpc_height_solve"),
+    "mpc_shape_solve_ms": ("tdcr.benchmarks.control", "mpc_shape_solve"),
+    "env_steps_per_s": ("tdcr.benchmarks.control", "env_steps"),
+    "vector_env_steps_per_s": ("tdcr.benchmarks.control", "vector_env_steps"),
 }
 
 

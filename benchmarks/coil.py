@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from plants.robot import RobotConfig
-from plants.sim.coil import fast_field_for, reference_field_C
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.coil import fast_field_for, reference_field_C
 
 
 def coil_field(quick: bool = False) -> list[dict]:

@@ -9,8 +9,8 @@ import numpy as np
 
 def mpc_height_solve(quick: bool = False) -> list[dict]:
     """The height MPC closed around the 9-module simulated robot's fused estimate: solve time per step."""
-    from ctrl.env import TendonRobotEnv
-    from ctrl.mpc import HeightMPC
+    from tdcr.ctrl.env import TendonRobotEnv
+    from tdcr.ctrl.mpc import HeightMPC
 
     env = TendonRobotEnv("height", n_modules=9, active_tendons=(0,), target_height_m=0.040)
     obs, _ = env.reset(seed=0)
@@ -37,7 +37,7 @@ def env_steps(quick: bool = False) -> list[dict]:
     """One HeightHold env (fused observer) stepping with a constant pull, steps per wall second."""
     import gymnasium as gym
 
-    import ctrl  # noqa: F401
+    import tdcr.ctrl  # noqa: F401
 
     env = gym.make("tdcr/HeightHold-v0", target_height_m=0.040)
     env.reset(seed=0)
@@ -55,7 +55,7 @@ def vector_env_steps(quick: bool = False) -> list[dict]:
     """16 HeightHold envs in an AsyncVectorEnv (one process each; this machine has 2 cores)."""
     import gymnasium as gym
 
-    import ctrl  # noqa: F401
+    import tdcr.ctrl  # noqa: F401
 
     n_envs = 16
     envs = gym.vector.AsyncVectorEnv([lambda: gym.make("tdcr/HeightHold-v0") for _ in range(n_envs)])
@@ -75,8 +75,8 @@ def mpc_shape_solve(quick: bool = False) -> list[dict]:
     """The shape MPC closed around the 9-module simulated robot (ShapeHold targets): solve time per step."""
     import gymnasium as gym
 
-    import ctrl  # noqa: F401
-    from ctrl.mpc import ShapeMPC
+    import tdcr.ctrl  # noqa: F401
+    from tdcr.ctrl.mpc import ShapeMPC
 
     env = gym.make("tdcr/ShapeHold-v0")
     mpc = ShapeMPC(env.unwrapped.config)

@@ -8,8 +8,8 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.quaternion import QuaternionObserver
-from plants.measurements import AttitudeFrame
+from tdcr.estimation.quaternion import QuaternionObserver
+from tdcr.plants.measurements import AttitudeFrame
 
 
 def _frames(n_boards: int, count: int, seed: int = 0) -> list[AttitudeFrame]:
@@ -28,7 +28,7 @@ def _update_us(n_modules: int, frames: int, model=None) -> float:
     if model is None:
         obs = QuaternionObserver(n_modules + 1, 0.029, q0_xyzw=q0)
     else:
-        from estimation.fused import FusedObserver
+        from tdcr.estimation.fused import FusedObserver
 
         obs = FusedObserver(n_modules + 1, 0.029, model)
         obs.chain = QuaternionObserver(n_modules + 1, 0.029, q0_xyzw=q0)
@@ -49,10 +49,10 @@ def quaternion_update(quick: bool = False) -> list[dict]:
 
 def fused_update(quick: bool = False) -> list[dict]:
     """Needs torch (a small joint model is trained first, ~2 s)."""
-    from estimation.joint_data import JointDataset
-    from estimation.training import train_joint_model
-    from plants.robot import RobotConfig
-    from plants.sim.training_rig import collect
+    from tdcr.estimation.joint_data import JointDataset
+    from tdcr.estimation.training import train_joint_model
+    from tdcr.plants.robot import RobotConfig
+    from tdcr.plants.sim.training_rig import collect
 
     data = JointDataset.from_rig(collect(RobotConfig(), 1500, 2, seed=0))
     model, _ = train_joint_model(data, holdout_sessions=[1], epochs=10)

@@ -6,18 +6,18 @@ import tempfile
 import time
 from pathlib import Path
 
-from estimation.fused import FusedObserver
-from experiments.recording import RecordingWriter, iter_records
-from plants.measurements import AttitudeFrame
-from plants.robot import RobotConfig
-from plants.sim import scenarios
+from tdcr.estimation.fused import FusedObserver
+from tdcr.experiments.recording import RecordingWriter, iter_records
+from tdcr.plants.measurements import AttitudeFrame
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim import scenarios
 
 
 def replay_frames(quick: bool = False) -> list[dict]:
     """Needs torch (a small joint model is trained first, ~2 s); simulating the recording takes ~0.5 min."""
-    from estimation.joint_data import JointDataset
-    from estimation.training import train_joint_model
-    from plants.sim.training_rig import collect
+    from tdcr.estimation.joint_data import JointDataset
+    from tdcr.estimation.training import train_joint_model
+    from tdcr.plants.sim.training_rig import collect
 
     config = RobotConfig()
     seconds = 120.0 if quick else 1800.0

@@ -6,8 +6,8 @@ import statistics
 import time
 
 
-from plants.robot import RobotConfig
-from plants.sim import scenarios
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim import scenarios
 
 
 def _rtf(n_modules: int, sim_seconds: float, repeats: int) -> tuple[float, float]:

@@ -14,9 +14,9 @@ HEIGHT_HOLD_STEPS = 800   # ~43 s: the paper's protocol needs at least 40 s
 SHAPE_HOLD_STEPS = 400
 
 if "tdcr/HeightHold-v0" not in gym.registry:
-    gym.register("tdcr/HeightHold-v0", entry_point="ctrl.env:TendonRobotEnv",
+    gym.register("tdcr/HeightHold-v0", entry_point="tdcr.ctrl.env:TendonRobotEnv",
                  kwargs={"task": "height", "n_modules": 8, "target_height_m": 0.040, "active_tendons": (0,)},
                  max_episode_steps=HEIGHT_HOLD_STEPS)
 if "tdcr/ShapeHold-v0" not in gym.registry:
-    gym.register("tdcr/ShapeHold-v0", entry_point="ctrl.env:TendonRobotEnv",
+    gym.register("tdcr/ShapeHold-v0", entry_point="tdcr.ctrl.env:TendonRobotEnv",
                  kwargs={"task": "shape"}, max_episode_steps=SHAPE_HOLD_STEPS)

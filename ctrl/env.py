@@ -27,11 +27,11 @@ import numpy as np
 from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import joint_bends_rad
-from estimation.compression import LinkCompression
-from estimation.estimate import Estimate
-from plants.measurements import GroundTruth, SpoolState
-from plants.robot import RobotConfig
+from tdcr.estimation.chain import joint_bends_rad
+from tdcr.estimation.compression import LinkCompression
+from tdcr.estimation.estimate import Estimate
+from tdcr.plants.measurements import GroundTruth, SpoolState
+from tdcr.plants.robot import RobotConfig
 
 TASKS = ("height", "shape")
 #: the reward's error scale: an error of this size costs 1 per step
@@ -141,7 +141,7 @@ class TendonRobotEnv(gym.Env):
     # --- construction of the stateful parts ------------------------------------
     def _make_plant(self, seed: int):
         if self._plant_spec == "sim":
-            from plants.sim.plant import SimPlant
+            from tdcr.plants.sim.plant import SimPlant
 
             if self.plant is None:
                 self.plant = SimPlant(self.config, seed=seed, robot_seed=self.robot_seed)
@@ -162,9 +162,9 @@ class TendonRobotEnv(gym.Env):
             spec.reset()
             return spec
         if spec in ("fused", "magnetic"):
-            from estimation.fused import FusedObserver
-            from estimation.magnetic import MagneticObserver
-            from estimation.sim_assets import sim_calibration, sim_joint_model
+            from tdcr.estimation.fused import FusedObserver
+            from tdcr.estimation.magnetic import MagneticObserver
+            from tdcr.estimation.sim_assets import sim_calibration, sim_joint_model
 
             if self._joint_model is None:
                 self._joint_model = sim_joint_model(self.config)
@@ -177,7 +177,7 @@ class TendonRobotEnv(gym.Env):
             return cls(self.config.n_boards, self.config.pivot_spacing_m, self._joint_model,
                        iron=self._calibration.iron_W, alignment=self._calibration.alignment, headings="shared",
                        compression=LinkCompression.of(self.config) if self.compensate_compression else None)
-        from estimation.observers import make_observer
+        from tdcr.estimation.observers import make_observer
 
         return make_observer(spec, self.config)
 
@@ -267,7 +267,7 @@ class TendonRobotEnv(gym.Env):
             tendon = int(self.np_random.integers(0, self.config.tendons.count))
             return arc_backbone(self.config, bend, 2 * np.pi * tendon / self.config.tendons.count)
         # a shape the tendons can make: both pairs pulled within 70 % of the identified range
-        from ctrl.shape_model import identify_bend_map
+        from tdcr.ctrl.shape_model import identify_bend_map
 
         bend_map = identify_bend_map(self.config, robot_seed=self.robot_seed)
         a = self.np_random.uniform(-0.7, 0.7, 2) * bend_map.max_pull_rad

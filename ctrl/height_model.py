@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plants.files import cached_file, save_atomically
-from plants.robot import RobotConfig
+from tdcr.plants.files import cached_file, save_atomically
+from tdcr.plants.robot import RobotConfig
 
 #: identification: the ramp's speed (slow enough to be quasi-static) and how far it goes
 RAMP_RAD_S = 0.3
@@ -80,7 +80,7 @@ def identify_height_map(config: RobotConfig, *, tendon: int = 0, robot_seed: int
 
 
 def _plant(config: RobotConfig, tendon: int, robot_seed: int):
-    from plants.sim.plant import SimPlant
+    from tdcr.plants.sim.plant import SimPlant
 
     plant = SimPlant(config, seed=robot_seed, robot_seed=robot_seed)
     enabled = np.zeros(config.tendons.count, dtype=bool)
@@ -91,7 +91,7 @@ def _plant(config: RobotConfig, tendon: int, robot_seed: int):
 
 def _run(plant, tendon: int, velocity_at, until_s: float) -> np.ndarray:
     """(t, spool, true height) rows while commanding velocity_at(t) on the tendon."""
-    from plants.measurements import GroundTruth, SpoolState
+    from tdcr.plants.measurements import GroundTruth, SpoolState
 
     rows, s = [], 0.0
     L = plant.config.pivot_spacing_m

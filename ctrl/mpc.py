@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from plants.robot import RobotConfig
+from tdcr.plants.robot import RobotConfig
 
 
 @contextlib.contextmanager
@@ -116,7 +116,7 @@ class HeightMPC(_SolveLog):
         if horizon < 2:
             raise ValueError(f"MPC: expected a horizon of at least 2 steps, got {horizon}")
         if height_map is None:
-            from ctrl.height_model import identify_height_map
+            from tdcr.ctrl.height_model import identify_height_map
 
             height_map = identify_height_map(config, tendon=tendon, robot_seed=robot_seed)
         self.config, self.tendon, self.target_m, self.map = config, tendon, target_m, height_map
@@ -253,7 +253,7 @@ class ShapeMPC(_SolveLog):
         if config.tendons.count != 4:
             raise ValueError(f"shape MPC: expected 4 tendons (two antagonistic pairs), got {config.tendons.count}")
         if bend_map is None:
-            from ctrl.shape_model import identify_bend_map
+            from tdcr.ctrl.shape_model import identify_bend_map
 
             bend_map = identify_bend_map(config, robot_seed=robot_seed)
         if bend_map.n_joints != config.n_modules:

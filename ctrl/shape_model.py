@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.files import cached_file, save_atomically
-from plants.robot import RobotConfig
+from tdcr.plants.files import cached_file, save_atomically
+from tdcr.plants.robot import RobotConfig
 
 RAMP_RAD_S = 0.3
 RAMP_TOP_RAD = 5.0
@@ -106,8 +106,8 @@ def identify_bend_map(config: RobotConfig, *, robot_seed: int = 0, use_cache: bo
     if use_cache and path.exists():
         with np.load(path) as z:
             return BendMap(z["pull_rad"], z["bend_rad"], config.pivot_spacing_m)
-    from plants.measurements import GroundTruth, SpoolState
-    from plants.sim.plant import SimPlant
+    from tdcr.plants.measurements import GroundTruth, SpoolState
+    from tdcr.plants.sim.plant import SimPlant
 
     plant = SimPlant(config, seed=robot_seed, robot_seed=robot_seed)
     enabled = np.zeros(config.tendons.count, dtype=bool)

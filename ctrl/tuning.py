@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ctrl.protocol import HeightHoldProtocol, Trace, run_height_hold
-from ctrl.step_response import height_hold_metrics
+from tdcr.ctrl.protocol import HeightHoldProtocol, Trace, run_height_hold
+from tdcr.ctrl.step_response import height_hold_metrics
 
 CONTROLLERS = ("pid", "mpc")
 #: the cost of a robot whose trial was rejected, terminated early, or never settled / recovered
@@ -43,7 +43,7 @@ def height_hold_cost(trace: Trace, protocol: HeightHoldProtocol) -> float:
 def suggest(trial, controller: str):
     """The search space: PID gains (log-uniform) or the MPC's tracking and smoothness weights."""
     if controller == "pid":
-        from ctrl.pid import PIDGains
+        from tdcr.ctrl.pid import PIDGains
 
         return PIDGains(kp=trial.suggest_float("kp", 20.0, 250.0, log=True),
                         ki=trial.suggest_float("ki", 2.0, 120.0, log=True),
@@ -56,7 +56,7 @@ def make_robots(n_robots: int, *, n_modules: int = 8, tendon: int = 0, asynchron
     """A vector of HeightHold envs, one simulated robot each (robot_seed 0..n-1)."""
     import gymnasium as gym
 
-    from ctrl.env import TendonRobotEnv
+    from tdcr.ctrl.env import TendonRobotEnv
 
     def factory(k: int):
         return lambda: TendonRobotEnv("height", n_modules=n_modules, robot_seed=k, active_tendons=(tendon,))
@@ -106,12 +106,12 @@ def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: 
     def objective(trial) -> float:
         params = suggest(trial, controller)
         if controller == "pid":
-            from ctrl.pid import HeightPID
+            from tdcr.ctrl.pid import HeightPID
 
             policies = [HeightPID(params, tendon=0, n_tendons=c.tendons.count, target_m=protocol.target_m)
                         for c in configs]
         else:
-            from ctrl.mpc import HeightMPC
+            from tdcr.ctrl.mpc import HeightMPC
 
             policies = [HeightMPC(c, tendon=0, target_m=protocol.target_m, robot_seed=k, **params)
                         for k, c in enumerate(configs)]

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import angle_between
-from plants.files import require_file
+from tdcr.estimation.chain import angle_between
+from tdcr.plants.files import require_file
 
 #: version of the saved robot calibration (docs/calibration.md)
 CALIBRATION_FORMAT_VERSION = 1

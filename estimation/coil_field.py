@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plants.measurements import AttitudeFrame, MagRound, Record
+from tdcr.plants.measurements import AttitudeFrame, MagRound, Record
 
 #: a LIS3MDL at +-4 gauss saturates at 400 uT
 SATURATION_T = 400e-6

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimation.fast_chain import rotate_by_rotvecs
+from tdcr.estimation.fast_chain import rotate_by_rotvecs
 
 
 def log_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:

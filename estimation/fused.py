@@ -27,14 +27,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.calibration import about_z, alignment_rms, fit_alignment
-from estimation.chain import backbone_points, tip_height_m
-from estimation.coil_field import CoilFieldExtractor, CoilPulse
-from estimation.eskf import SegmentFilterBank
-from estimation.estimate import Estimate, Health
-from estimation.joint_model import JointModel
-from estimation.quaternion import QuaternionObserver
-from plants.measurements import AttitudeFrame, Record, SpoolState
+from tdcr.estimation.calibration import about_z, alignment_rms, fit_alignment
+from tdcr.estimation.chain import backbone_points, tip_height_m
+from tdcr.estimation.coil_field import CoilFieldExtractor, CoilPulse
+from tdcr.estimation.eskf import SegmentFilterBank
+from tdcr.estimation.estimate import Estimate, Health
+from tdcr.estimation.joint_model import JointModel
+from tdcr.estimation.quaternion import QuaternionObserver
+from tdcr.plants.measurements import AttitudeFrame, Record, SpoolState
 
 #: defaults: sigma_m about the joint model's magnetic error on the robot (a few degrees);
 #: sigma_b the heading drift of 0.65 % of travel at ~0.3 rad/s of joint motion

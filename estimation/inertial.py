@@ -26,10 +26,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import E_AXIS, tip_height_m
-from estimation.estimate import Estimate, Health
-from estimation.inputs import check_frame, check_quaternions
-from plants.measurements import AttitudeFrame, Record
+from tdcr.estimation.chain import E_AXIS, tip_height_m
+from tdcr.estimation.estimate import Estimate, Health
+from tdcr.estimation.inputs import check_frame, check_quaternions
+from tdcr.plants.measurements import AttitudeFrame, Record
 
 GRAVITY_M_S2 = 9.81
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plants.measurements import AttitudeFrame
+from tdcr.plants.measurements import AttitudeFrame
 
 
 def check_quaternions(q_xyzw: np.ndarray) -> np.ndarray:

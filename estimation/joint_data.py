@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from estimation.coil_field import training_field
-from plants.files import require_file
+from tdcr.estimation.coil_field import training_field
+from tdcr.plants.files import require_file
 
 CSV_COLUMNS = ("session", "dB_x_T", "dB_y_T", "dB_z_T", "accel_x_m_s2", "accel_y_m_s2", "accel_z_m_s2")
 

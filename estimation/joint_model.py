@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plants.files import require_file
+from tdcr.plants.files import require_file
 
 FORMAT_VERSION = 1
 E_AXIS = np.array([0.0, 0.0, -1.0])

@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import E_AXIS
-from estimation.coil_field import CoilPulse
-from estimation.eskf import log_between
-from estimation.fused import FusedObserver
+from tdcr.estimation.chain import E_AXIS
+from tdcr.estimation.coil_field import CoilPulse
+from tdcr.estimation.eskf import log_between
+from tdcr.estimation.fused import FusedObserver
 
 
 class MagneticObserver(FusedObserver):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from estimation.estimate import Estimate
-from plants.measurements import Record
-from plants.robot import RobotConfig
+from tdcr.estimation.estimate import Estimate
+from tdcr.plants.measurements import Record
+from tdcr.plants.robot import RobotConfig
 
 
 class Observer(Protocol):
@@ -34,19 +34,19 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
     if name not in VARIANTS:
         raise ValueError(f"observer: expected one of {', '.join(VARIANTS)}, got {name!r}")
     if name == "quaternion":
-        from estimation.quaternion import QuaternionObserver
+        from tdcr.estimation.quaternion import QuaternionObserver
 
         return QuaternionObserver(config.n_boards, config.pivot_spacing_m)
     if name in ("accel-quat", "accel"):
-        from estimation.inertial import InertialObserver
+        from tdcr.estimation.inertial import InertialObserver
 
         return InertialObserver(config.n_boards, config.pivot_spacing_m, constrained=name == "accel-quat",
                                 bend_limit_rad=config.bend_limit_rad)
     if name in ("fused", "magnetic"):
         if joint_model is None:
             raise ValueError(f"observer {name!r}: expected a joint model (tdcr train-joint-model; --joint-model PATH), got none")
-        from estimation.fused import FusedObserver
-        from estimation.magnetic import MagneticObserver
+        from tdcr.estimation.fused import FusedObserver
+        from tdcr.estimation.magnetic import MagneticObserver
 
         cls = FusedObserver if name == "fused" else MagneticObserver
         if calibration is not None:

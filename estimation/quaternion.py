@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from estimation.chain import backbone_points, mean_rotation, relative_rotations, tip_height_m
-from estimation.fast_chain import directions_from_quaternions
-from estimation.inputs import check_frame, check_quaternions
-from estimation.estimate import Estimate, Health
-from plants.measurements import AttitudeFrame, Record
+from tdcr.estimation.chain import backbone_points, mean_rotation, relative_rotations, tip_height_m
+from tdcr.estimation.fast_chain import directions_from_quaternions
+from tdcr.estimation.inputs import check_frame, check_quaternions
+from tdcr.estimation.estimate import Estimate, Health
+from tdcr.plants.measurements import AttitudeFrame, Record
 
 
 class QuaternionObserver:

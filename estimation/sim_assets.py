@@ -13,10 +13,10 @@ import hashlib
 
 import numpy as np
 
-from estimation.calibration import RobotCalibration, fit_ellipsoid
-from estimation.joint_model import JointModel
-from plants.files import cached_file, save_atomically
-from plants.robot import RobotConfig
+from tdcr.estimation.calibration import RobotCalibration, fit_ellipsoid
+from tdcr.estimation.joint_model import JointModel
+from tdcr.plants.files import cached_file, save_atomically
+from tdcr.plants.robot import RobotConfig
 
 
 def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60, seed: int = 0,
@@ -26,12 +26,12 @@ def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60,
     if use_cache and path.exists():
         return JointModel.load(path)
     try:
-        from estimation.training import train_joint_model
+        from tdcr.estimation.training import train_joint_model
     except ImportError as err:  # pragma: no cover - depends on the install
         raise RuntimeError("the fused observer needs a joint model: install the 'train' extra "
                            "(pip install -e '.[train]') or pass a trained artifact (tdcr train-joint-model)") from err
-    from estimation.joint_data import JointDataset
-    from plants.sim.training_rig import collect
+    from tdcr.estimation.joint_data import JointDataset
+    from tdcr.plants.sim.training_rig import collect
 
     data = JointDataset.from_rig(collect(config, poses, 3, seed))
     model, _ = train_joint_model(data, holdout_sessions=[2], epochs=epochs, seed=seed)
@@ -48,10 +48,10 @@ def sim_calibration(config: RobotConfig, model: JointModel, *, robot_seed: int, 
     path = cached_file("calibration", config.to_toml(), weights, robot_seed, init_s, 1)
     if use_cache and path.exists():
         return RobotCalibration.load(path, config.n_boards)
-    from estimation.fused import FusedObserver
-    from plants.sim import scenarios
-    from plants.sim.iron_rig import rotation_samples
-    from plants.sim.spread import sample_spread
+    from tdcr.estimation.fused import FusedObserver
+    from tdcr.plants.sim import scenarios
+    from tdcr.plants.sim.iron_rig import rotation_samples
+    from tdcr.plants.sim.spread import sample_spread
 
     spread = sample_spread(config, np.random.default_rng(np.random.SeedSequence([robot_seed, 1])))
     rng = np.random.default_rng(robot_seed)

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimation.joint_data import JointDataset
-from estimation.joint_model import JointModel, normalize_field
+from tdcr.estimation.joint_data import JointDataset
+from tdcr.estimation.joint_model import JointModel, normalize_field
 
 
 def angular_errors_deg(pred: np.ndarray, label: np.ndarray) -> np.ndarray:

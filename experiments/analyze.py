@@ -6,15 +6,15 @@ from pathlib import Path
 
 import numpy as np
 
-from plants.robot import RobotConfig
+from tdcr.plants.robot import RobotConfig
 
 
 def run(*, n_modules: int = 8, gains=None, out_dir: str | Path | None = "runs/analyze", robot_seed: int = 0) -> dict:
     """Margins and step-response figures of the default (or given) PID at each operating point; a figure."""
-    from ctrl.analysis import analyze, operating_points, pid_tf, plant_tf, reference_response
-    from ctrl.height_model import identify_height_map
-    from ctrl.mpc import frame_period_s
-    from ctrl.pid import PIDGains
+    from tdcr.ctrl.analysis import analyze, operating_points, pid_tf, plant_tf, reference_response
+    from tdcr.ctrl.height_model import identify_height_map
+    from tdcr.ctrl.mpc import frame_period_s
+    from tdcr.ctrl.pid import PIDGains
 
     config = RobotConfig(n_modules=n_modules)
     gains = gains or PIDGains()
@@ -26,7 +26,7 @@ def run(*, n_modules: int = 8, gains=None, out_dir: str | Path | None = "runs/an
     if out_dir is not None:
         import control
 
-        from experiments.plots import _pyplot
+        from tdcr.experiments.plots import _pyplot
 
         plt = _pyplot()
         fig, (ax_mag, ax_ph, ax_step) = plt.subplots(3, 1, figsize=(8, 10), constrained_layout=True)

@@ -6,11 +6,11 @@ import argparse
 import json
 import sys
 
-from plants.config_io import ConfigError
+from tdcr.plants.config_io import ConfigError
 
 
 def _robot(args: argparse.Namespace):
-    from plants.robot import RobotConfig
+    from tdcr.plants.robot import RobotConfig
 
     config = RobotConfig.from_toml(args.robot) if getattr(args, "robot", None) else RobotConfig()
     if getattr(args, "modules", None) is not None:
@@ -19,7 +19,7 @@ def _robot(args: argparse.Namespace):
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from experiments.simulate import run
+    from tdcr.experiments.simulate import run
 
     summary = run(scenario=args.scenario, seconds=args.seconds, seed=args.seed, out=args.out,
                   config=_robot(args), progress=not args.json and sys.stderr.isatty() or args.progress,
@@ -29,7 +29,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from experiments.replay import run
+    from tdcr.experiments.replay import run
 
     _print_summary(run(recording=args.recording, observer=args.observer, joint_model=args.joint_model,
                        calibration=args.calibration), args.json)
@@ -37,7 +37,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_height_hold(args: argparse.Namespace) -> int:
-    from experiments.height_hold import run
+    from tdcr.experiments.height_hold import run
 
     summary = run(controller=args.controller, plant=args.plant, seconds=args.seconds, target_m=1e-3 * args.target_mm,
                   seed=args.seed, tendon=args.tendon, out=args.out, progress=not args.json and sys.stderr.isatty())
@@ -54,7 +54,7 @@ def _cmd_height_hold(args: argparse.Namespace) -> int:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from experiments.analyze import run
+    from tdcr.experiments.analyze import run
 
     result = run(n_modules=args.modules, out_dir=args.out)
     if args.json:
@@ -68,7 +68,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from ctrl.tuning import tune
+    from tdcr.ctrl.tuning import tune
 
     summary = tune(study=args.study, storage=args.storage, trials=args.trials, robots=args.robots,
                    controller=args.controller, seed=args.seed, out_dir=args.out,
@@ -78,7 +78,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_joint_model(args: argparse.Namespace) -> int:
-    from experiments.train_joint_model import run
+    from tdcr.experiments.train_joint_model import run
 
     summary = run(out=args.out, poses=args.poses, sessions=args.sessions, holdout=args.holdout, epochs=args.epochs,
                   seed=args.seed, csv=args.csv, config=_robot(args), progress=not args.json and sys.stderr.isatty())
@@ -87,7 +87,7 @@ def _cmd_train_joint_model(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from experiments.evaluate import drift_table, markdown_table, run
+    from tdcr.experiments.evaluate import drift_table, markdown_table, run
 
     result = run(trials=args.trials, seed=args.seed, seconds=args.seconds, init_s=args.init_seconds, poses=args.poses,
                  cyclic_s=args.cyclic_seconds, hold_s=args.hold_seconds,
@@ -112,7 +112,7 @@ def _print_summary(summary: dict, as_json: bool) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from benchmarks import run_benchmarks
+    from tdcr.benchmarks import run_benchmarks
 
     results = run_benchmarks(args.names, quick=args.quick)
     for r in results:
@@ -123,8 +123,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from estimation.observers import VARIANTS
-    from plants.sim.scenarios import DRIFT_NAMES, NAMES
+    from tdcr.estimation.observers import VARIANTS
+    from tdcr.plants.sim.scenarios import DRIFT_NAMES, NAMES
 
     p = argparse.ArgumentParser(prog="tdcr", description="Closed-loop control of a magnetic-inertial sensing TDCR.")
     sub = p.add_subparsers(dest="verb", required=True)

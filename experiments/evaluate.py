@@ -17,16 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from estimation.calibration import RobotCalibration
-from estimation.sim_assets import sim_calibration
-from estimation.joint_data import JointDataset
-from estimation.observers import VARIANTS, make_observer
-from estimation.training import train_joint_model
-from experiments.metrics import align, drift_mm_per_50s, fix_errors_deg, magnetic_errors, score
-from plants.measurements import GroundTruth
-from plants.robot import RobotConfig
-from plants.sim import scenarios
-from plants.sim.training_rig import collect
+from tdcr.estimation.calibration import RobotCalibration
+from tdcr.estimation.sim_assets import sim_calibration
+from tdcr.estimation.joint_data import JointDataset
+from tdcr.estimation.observers import VARIANTS, make_observer
+from tdcr.estimation.training import train_joint_model
+from tdcr.experiments.metrics import align, drift_mm_per_50s, fix_errors_deg, magnetic_errors, score
+from tdcr.plants.measurements import GroundTruth
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim import scenarios
+from tdcr.plants.sim.training_rig import collect
 
 
 def _mean_std(values: list[float]) -> list[float]:
@@ -151,7 +151,7 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         (out / "table.md").write_text("## Backbone RMSE (mm)\n\n" + markdown_table(result, "backbone_rmse_mm")
                                       + "\n## Tip RMSE (mm)\n\n" + markdown_table(result, "tip_rmse_mm")
                                       + "\n## Drift (mm / 50 s)\n\n" + drift_table(result))
-        from experiments.plots import plot_evaluation
+        from tdcr.experiments.plots import plot_evaluation
 
         png = plot_evaluation(out / "figure.png", figure_trials)
         result["outputs"] = [str(out / "table.json"), str(out / "table.md"), str(out / "calibration.npz"), str(png)]

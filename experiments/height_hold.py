@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.recording import RecordingWriter
-from ctrl.protocol import HeightHoldProtocol, run_height_hold
-from ctrl.step_response import height_hold_metrics
-from plants.robot import RobotConfig
+from tdcr.experiments.recording import RecordingWriter
+from tdcr.ctrl.protocol import HeightHoldProtocol, run_height_hold
+from tdcr.ctrl.step_response import height_hold_metrics
+from tdcr.plants.robot import RobotConfig
 
 CONTROLLERS = ("pid", "mpc")
 
@@ -34,10 +34,10 @@ def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float
     if name not in CONTROLLERS:
         raise ValueError(f"height hold: expected a controller among {', '.join(CONTROLLERS)}, got {name!r}")
     if name == "pid":
-        from ctrl.pid import HeightPID
+        from tdcr.ctrl.pid import HeightPID
 
         return HeightPID(gains, tendon=tendon, n_tendons=config.tendons.count, target_m=target_m)
-    from ctrl.mpc import HeightMPC
+    from tdcr.ctrl.mpc import HeightMPC
 
     return HeightMPC(config, tendon=tendon, target_m=target_m, robot_seed=robot_seed, **(gains or {}))
 
@@ -56,7 +56,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
                                   load_ramp_s=load_ramp_s)
     import gymnasium as gym
 
-    from ctrl.env import TendonRobotEnv
+    from tdcr.ctrl.env import TendonRobotEnv
 
     if env is None:
         env = TendonRobotEnv("height", n_modules=n_modules, target_height_m=target_m, robot_seed=robot_seed,
@@ -103,7 +103,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     if out_path is not None:
         outputs.append(str(out_path))
         if plot:
-            from experiments.plots import plot_height_hold
+            from tdcr.experiments.plots import plot_height_hold
 
             outputs.append(str(plot_height_hold(out_path.with_suffix(".png"), trace.t_s, trace.h_est_m,
                                                 trace.h_true_m, trace.v_rad_s, target_m, load_at_s,

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import angle_between
-from estimation.estimate import Estimate
-from plants.measurements import GroundTruth
+from tdcr.estimation.chain import angle_between
+from tdcr.estimation.estimate import Estimate
+from tdcr.plants.measurements import GroundTruth
 
 
 @dataclass(frozen=True)

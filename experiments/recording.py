@@ -20,9 +20,9 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer
 
-from experiments.ros2_schemas import msgdef
-from plants.files import require_file
-from plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
+from tdcr.experiments.ros2_schemas import msgdef
+from tdcr.plants.files import require_file
+from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
 
 FORMAT_VERSION = "1"
 TOPICS = {

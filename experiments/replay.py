@@ -6,11 +6,11 @@ from pathlib import Path
 
 import tomllib
 
-from estimation.observers import make_observer
-from experiments.metrics import score
-from experiments.recording import read_recording
-from plants.measurements import GroundTruth
-from plants.robot import RobotConfig
+from tdcr.estimation.observers import make_observer
+from tdcr.experiments.metrics import score
+from tdcr.experiments.recording import read_recording
+from tdcr.plants.measurements import GroundTruth
+from tdcr.plants.robot import RobotConfig
 
 
 def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str | Path | None = None,
@@ -26,12 +26,12 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
     config = RobotConfig.from_dict(tomllib.loads(toml)) if toml else RobotConfig()
     model = None
     if joint_model is not None:
-        from estimation.joint_model import JointModel
+        from tdcr.estimation.joint_model import JointModel
 
         model = JointModel.load(joint_model)
     cal = None
     if calibration is not None:
-        from estimation.calibration import RobotCalibration
+        from tdcr.estimation.calibration import RobotCalibration
 
         cal = RobotCalibration.load(calibration, config.n_boards)
     obs = make_observer(observer, config, joint_model=model, calibration=cal)

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from experiments.recording import RecordingWriter
-from plants.measurements import AttitudeFrame, GroundTruth, MagRound, SpoolState
-from plants.robot import RobotConfig
-from plants.sim import scenarios
-from plants.sim.model import TIMESTEP_S
+from tdcr.experiments.recording import RecordingWriter
+from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound, SpoolState
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim import scenarios
+from tdcr.plants.sim.model import TIMESTEP_S
 
 
 def max_bend_rad(truth: GroundTruth) -> float:
@@ -96,7 +96,7 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
         "recording": str(out_path) if out_path else None,
     }
     if plot and out_path is not None:
-        from experiments.plots import plot_run
+        from tdcr.experiments.plots import plot_run
         png = out_path.with_suffix(".png")
         plot_run(png, np.array(times), np.array(tip_h), tip_xyz_a, np.array(tension), snapshots,
                  title=f"{scenario}, seed {seed}, N = {config.n_modules}")

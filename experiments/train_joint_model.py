@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from estimation.joint_data import JointDataset
-from estimation.training import train_joint_model
-from plants.robot import RobotConfig
+from tdcr.estimation.joint_data import JointDataset
+from tdcr.estimation.training import train_joint_model
+from tdcr.plants.robot import RobotConfig
 
 
 def run(*, out: str | Path, poses: int = 15000, sessions: int = 5, holdout: int = 1, epochs: int = 200,
@@ -16,7 +16,7 @@ def run(*, out: str | Path, poses: int = 15000, sessions: int = 5, holdout: int 
         data = JointDataset.from_csv(csv)
         source = str(csv)
     else:
-        from plants.sim.training_rig import collect
+        from tdcr.plants.sim.training_rig import collect
 
         data = JointDataset.from_rig(collect(config or RobotConfig(), poses, sessions, seed))
         source = f"simulated rig, {poses} poses, {sessions} sessions, seed {seed}"

@@ -17,7 +17,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from plants.files import require_file
+from tdcr.plants.files import require_file
 
 T = TypeVar("T")
 

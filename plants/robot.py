@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from plants.config_io import ConfigError, bounds, dump_toml, from_mapping, load_toml, to_mapping, validate_fields
+from tdcr.plants.config_io import ConfigError, bounds, dump_toml, from_mapping, load_toml, to_mapping, validate_fields
 
 DEG = math.pi / 180.0
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from plants.robot import RobotConfig
+from tdcr.plants.robot import RobotConfig
 
 
 @pytest.fixture(scope="session")

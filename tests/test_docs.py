@@ -2,8 +2,8 @@
 
 from pathlib import Path
 
-from experiments.cli import build_parser
-from plants.robot import RobotConfig
+from tdcr.experiments.cli import build_parser
+from tdcr.plants.robot import RobotConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 

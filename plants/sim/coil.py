@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plants.files import cache_dir, save_atomically
-from plants.robot import CoilConfig, RobotConfig
+from tdcr.plants.files import cache_dir, save_atomically
+from tdcr.plants.robot import CoilConfig, RobotConfig
 
 MU0 = 4e-7 * np.pi
 

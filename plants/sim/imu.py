@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from plants.robot import SensorConfig
-from plants.sim import fast_sensors
-from plants.sim.spread import BoardSpread
+from tdcr.plants.robot import SensorConfig
+from tdcr.plants.sim import fast_sensors
+from tdcr.plants.sim.spread import BoardSpread
 
 
 class GameRotationVector:

@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.robot import RobotConfig
-from plants.sim.spread import BoardSpread
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.spread import BoardSpread
 
 
 def rotation_samples(config: RobotConfig, spread: BoardSpread, board: int, n: int, rng: np.random.Generator) -> np.ndarray:

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from plants.robot import SensorConfig
-from plants.sim import fast_sensors
-from plants.sim.spread import BoardSpread
+from tdcr.plants.robot import SensorConfig
+from tdcr.plants.sim import fast_sensors
+from tdcr.plants.sim.spread import BoardSpread
 
 def coil_fraction(t_end_s: float, window_s: float, on_s: float, off_s: float) -> float:
     """Fraction of the window [t_end - window, t_end] during which the coil was on [on, off)."""

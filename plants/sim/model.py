@@ -15,14 +15,20 @@ MuJoCo (no per-step Python).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.robot import RobotConfig
-from plants.sim.spread import BoardSpread
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.spread import BoardSpread
+
+#: MuJoCo's warnings go to this logger, not to MUJOCO_LOG.TXT in the working directory (the library's
+#: default); the plant still reads MuJoCo's warning counters to detect a diverged simulation
+LOG = logging.getLogger("tdcr.plants.sim.mujoco")
+mujoco.set_mju_user_warning(LOG.warning)
 
 #: spool slider: height of the tendon's end above the base holes at spool 0; it leaves
 #: half a metre of tendon to wind in or pay out

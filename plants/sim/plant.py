@@ -18,16 +18,16 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
-from plants.robot import RobotConfig
-from plants.sim import model as _model
-from plants.sim import fast_sensors, schedule
-from plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
-from plants.sim.imu import GameRotationVector
-from plants.sim.magnetometer import MagnetometerBank
-from plants.sim.model import Box
-from plants.sim.spool import SpoolBank
-from plants.sim.spread import sample_spread
+from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim import model as _model
+from tdcr.plants.sim import fast_sensors, schedule
+from tdcr.plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
+from tdcr.plants.sim.imu import GameRotationVector
+from tdcr.plants.sim.magnetometer import MagnetometerBank
+from tdcr.plants.sim.model import Box
+from tdcr.plants.sim.spool import SpoolBank
+from tdcr.plants.sim.spread import sample_spread
 
 #: servo gear ratio of the XM540-W270: the rotor magnet turns this much faster than the spool
 MOTOR_GEAR_RATIO = 272.5

@@ -24,10 +24,10 @@ from typing import Iterator
 
 import numpy as np
 
-from plants.measurements import Record, SpoolState
-from plants.robot import RobotConfig
-from plants.sim.model import Box
-from plants.sim.plant import HandForce, SimPlant
+from tdcr.plants.measurements import Record, SpoolState
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.model import Box
+from tdcr.plants.sim.plant import HandForce, SimPlant
 
 NAMES = ("2d-curl", "2d-obstacle", "3d-curl", "3d-hand")
 #: the paper's drift recordings (no ground truth there): 50 pull-release cycles of half a spool turn, 10 s each;

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterator
 
-from plants.robot import BusConfig
+from tdcr.plants.robot import BusConfig
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from plants.robot import SpoolConfig
+from tdcr.plants.robot import SpoolConfig
 
 
 class SpoolBank:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.robot import RobotConfig
+from tdcr.plants.robot import RobotConfig
 
 
 @dataclass(frozen=True)

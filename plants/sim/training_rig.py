@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.robot import RobotConfig
-from plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.coil import FastCoilField, fast_field_for, pulse_current_A
 
 
 def fibonacci_cap_cells(n_cells: int, lambda_max_rad: float) -> np.ndarray:

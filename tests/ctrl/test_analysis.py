@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from ctrl.analysis import margins, pid_tf, plant_tf, reference_response
-from ctrl.pid import PIDGains
+from tdcr.ctrl.analysis import margins, pid_tf, plant_tf, reference_response
+from tdcr.ctrl.pid import PIDGains
 
 
 def test_p_control_of_an_integrator_has_90_deg_margin_and_a_first_order_step():

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import ctrl  # noqa: F401  (registers the ids)
-from ctrl.env import TendonRobotEnv, arc_backbone, height_reward, shape_reward
+import tdcr.ctrl  # noqa: F401  (registers the ids)
+from tdcr.ctrl.env import TendonRobotEnv, arc_backbone, height_reward, shape_reward
 
 
 @pytest.mark.parametrize("env_id", ["tdcr/HeightHold-v0", "tdcr/ShapeHold-v0"])
@@ -40,7 +40,7 @@ def test_observation_is_the_observer_output_and_truth_stays_in_info():
 def test_rewards_are_pure_functions_of_achieved_and_desired():
     assert height_reward(0.03, 0.04) == pytest.approx(-1.0)
     np.testing.assert_allclose(height_reward(np.array([0.04, 0.05]), 0.04), [0.0, -1.0])
-    from plants.robot import RobotConfig
+    from tdcr.plants.robot import RobotConfig
 
     cfg = RobotConfig()
     target = arc_backbone(cfg, np.radians(5.0), 0.0)

@@ -4,9 +4,9 @@ failed or late solve falls back to a safe command that is counted."""
 import numpy as np
 import pytest
 
-from ctrl.height_model import HeightMap
-from ctrl.mpc import HeightMPC, frame_period_s
-from plants.robot import RobotConfig
+from tdcr.ctrl.height_model import HeightMap
+from tdcr.ctrl.mpc import HeightMPC, frame_period_s
+from tdcr.plants.robot import RobotConfig
 
 CFG = RobotConfig(n_modules=8)
 GRID = np.linspace(0.0, 6.0, 31)
@@ -85,7 +85,7 @@ def test_bad_input_is_rejected():
 
 
 def _bend_map():
-    from ctrl.shape_model import BendMap
+    from tdcr.ctrl.shape_model import BendMap
 
     pulls = np.linspace(0.0, 5.0, 26)
     cfg = RobotConfig()
@@ -96,7 +96,7 @@ def _bend_map():
 
 
 def test_shape_mpc_reaches_a_shape_of_its_model_with_mirrored_pairs():
-    from ctrl.mpc import ShapeMPC
+    from tdcr.ctrl.mpc import ShapeMPC
 
     cfg, bm = _bend_map()
     mpc = ShapeMPC(cfg, bend_map=bm)
@@ -128,8 +128,8 @@ def test_shape_model_sees_through_the_slack_and_bends_toward_the_pulled_tendon()
 def test_shape_mpc_in_the_simulated_robot_reaches_a_reachable_target():
     import gymnasium as gym
 
-    import ctrl  # noqa: F401
-    from ctrl.mpc import ShapeMPC
+    import tdcr.ctrl  # noqa: F401
+    from tdcr.ctrl.mpc import ShapeMPC
 
     env = gym.make("tdcr/ShapeHold-v0")
     obs, info = env.reset(seed=1)

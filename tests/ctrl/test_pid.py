@@ -4,7 +4,7 @@ the limits and the neutral stop."""
 import numpy as np
 import pytest
 
-from ctrl.pid import HeightPID, PIDGains
+from tdcr.ctrl.pid import HeightPID, PIDGains
 
 DT = 0.054  # the paper's control period
 

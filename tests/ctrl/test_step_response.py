@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ctrl.step_response import height_hold_metrics
+from tdcr.ctrl.step_response import height_hold_metrics
 
 T = np.arange(0.0, 40.0, 0.05)
 TARGET = 0.040

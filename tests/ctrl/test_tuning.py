@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ctrl.protocol import HeightHoldProtocol, Trace
-from ctrl.tuning import FAILED_COST, height_hold_cost
+from tdcr.ctrl.protocol import HeightHoldProtocol, Trace
+from tdcr.ctrl.tuning import FAILED_COST, height_hold_cost
 
 
 def _trace(h, t, **flags):
@@ -37,7 +37,7 @@ def test_cost_adds_settling_recovery_overshoot_and_error():
 
 
 def test_a_local_study_runs_on_two_robots_and_resumes(tmp_path):
-    from ctrl.tuning import tune
+    from tdcr.ctrl.tuning import tune
 
     first = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
     again = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
@@ -96,7 +96,7 @@ def test_two_workers_share_one_study_through_postgresql(postgres, tmp_path):
     import optuna
 
     optuna.create_study(study_name="shared", storage=postgres, direction="minimize")
-    cmd = [sys.executable, "-m", "experiments.cli", "tune", "--storage", postgres, "--study", "shared",
+    cmd = [sys.executable, "-m", "tdcr.experiments.cli", "tune", "--storage", postgres, "--study", "shared",
            "--trials", "2", "--robots", "1", "--json"]
     workers = [subprocess.Popen(cmd + ["--seed", str(k), "--out", str(tmp_path)], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True) for k in range(2)]

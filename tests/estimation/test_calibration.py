@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from estimation.calibration import fit_ellipsoid
-from plants.sim.iron_rig import rotation_samples
-from plants.sim.spread import sample_spread
+from tdcr.estimation.calibration import fit_ellipsoid
+from tdcr.plants.sim.iron_rig import rotation_samples
+from tdcr.plants.sim.spread import sample_spread
 
 
 def test_ellipsoid_fit_undoes_soft_and_hard_iron(config):
@@ -31,9 +31,9 @@ def test_too_few_or_flat_readings_are_rejected(config):
 
 @pytest.fixture(scope="module")
 def rig_model(config):
-    from estimation.joint_data import JointDataset
-    from estimation.training import train_joint_model
-    from plants.sim.training_rig import collect
+    from tdcr.estimation.joint_data import JointDataset
+    from tdcr.estimation.training import train_joint_model
+    from tdcr.plants.sim.training_rig import collect
 
     data = JointDataset.from_rig(collect(config, 2000, 2, seed=5))
     model, _ = train_joint_model(data, holdout_sessions=[1], epochs=30, seed=0)
@@ -44,7 +44,7 @@ def test_alignment_recovers_a_rotated_receiver(rig_model):
     """A receiver mounted turned by Q reads Q^T dB; the fit finds A = Q from bending data."""
     from scipy.spatial.transform import Rotation
 
-    from estimation.calibration import fit_alignment
+    from tdcr.estimation.calibration import fit_alignment
 
     model, data = rig_model
     rng = np.random.default_rng(6)
@@ -67,7 +67,7 @@ def test_heading_offset_between_boards_is_recovered_while_the_parent_tilts(rig_m
     alone with a saved A, and together with A when the parent is tilted (the two then differ)."""
     from scipy.spatial.transform import Rotation
 
-    from estimation.calibration import fit_alignment
+    from tdcr.estimation.calibration import fit_alignment
 
     model, data = rig_model
     rng = np.random.default_rng(7)
@@ -86,7 +86,7 @@ def test_heading_offset_between_boards_is_recovered_while_the_parent_tilts(rig_m
 
 
 def test_saved_calibration_round_trips_and_rejects_bad_files(tmp_path):
-    from estimation.calibration import RobotCalibration
+    from tdcr.estimation.calibration import RobotCalibration
 
     rng = np.random.default_rng(8)
     cal = RobotCalibration(np.eye(3) + 0.01 * rng.normal(size=(4, 3, 3)), rng.normal(0, 1e-6, (4, 3)),

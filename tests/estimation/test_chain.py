@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import E_AXIS, backbone_points, mean_rotation, quaternion_directions, relative_rotations, tip_height_m
+from tdcr.estimation.chain import E_AXIS, backbone_points, mean_rotation, quaternion_directions, relative_rotations, tip_height_m
 
 L = 0.029
 

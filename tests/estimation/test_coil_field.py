@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from estimation.coil_field import CoilFieldExtractor, training_field
-from plants.sim.plant import SimPlant
+from tdcr.estimation.coil_field import CoilFieldExtractor, training_field
+from tdcr.plants.sim.plant import SimPlant
 
 
 def true_coil_field_S(plant, coil):

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from estimation.chain import backbone_points, tip_height_m
-from estimation.compression import MIN_LENGTH_SHARE, LinkCompression
+from tdcr.estimation.chain import backbone_points, tip_height_m
+from tdcr.estimation.compression import MIN_LENGTH_SHARE, LinkCompression
 
 
 def test_current_becomes_tension_and_links_shorten_by_the_summed_tension():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimation.eskf import SegmentFilterBank, log_between
-from estimation.fast_chain import rotate_by_rotvecs
+from tdcr.estimation.eskf import SegmentFilterBank, log_between
+from tdcr.estimation.fast_chain import rotate_by_rotvecs
 
 
 def unit(v):

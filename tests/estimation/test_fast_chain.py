@@ -3,8 +3,8 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import quaternion_directions, relative_rotations
-from estimation.fast_chain import directions_from_quaternions
+from tdcr.estimation.chain import quaternion_directions, relative_rotations
+from tdcr.estimation.fast_chain import directions_from_quaternions
 
 
 def test_directions_kernel_matches_the_reference():

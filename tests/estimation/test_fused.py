@@ -3,17 +3,17 @@
 import numpy as np
 import pytest
 
-from estimation.calibration import fit_ellipsoid
-from estimation.estimate import Health
-from estimation.fused import FusedObserver
-from estimation.joint_data import JointDataset
-from estimation.quaternion import QuaternionObserver
-from estimation.training import train_joint_model
-from experiments.metrics import score
-from plants.measurements import GroundTruth
-from plants.sim import scenarios
-from plants.sim.iron_rig import rotation_samples
-from plants.sim.training_rig import collect
+from tdcr.estimation.calibration import fit_ellipsoid
+from tdcr.estimation.estimate import Health
+from tdcr.estimation.fused import FusedObserver
+from tdcr.estimation.joint_data import JointDataset
+from tdcr.estimation.quaternion import QuaternionObserver
+from tdcr.estimation.training import train_joint_model
+from tdcr.experiments.metrics import score
+from tdcr.plants.measurements import GroundTruth
+from tdcr.plants.sim import scenarios
+from tdcr.plants.sim.iron_rig import rotation_samples
+from tdcr.plants.sim.training_rig import collect
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_fused_needs_matching_calibration(config, minute):
 
 
 def test_magnetic_only_follows_the_fixes_without_drift_or_quaternions(config, minute):
-    from estimation.magnetic import MagneticObserver
+    from tdcr.estimation.magnetic import MagneticObserver
 
     model, iron, records = minute
     truth = [r for r in records if isinstance(r, GroundTruth)]

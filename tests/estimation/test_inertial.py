@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from estimation.inertial import InertialObserver
-from experiments.metrics import score
-from plants.measurements import GroundTruth
-from plants.sim import scenarios
+from tdcr.estimation.inertial import InertialObserver
+from tdcr.experiments.metrics import score
+from tdcr.plants.measurements import GroundTruth
+from tdcr.plants.sim import scenarios
 
 
 @pytest.fixture(scope="module")

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from estimation.joint_data import CSV_COLUMNS, JointDataset
-from estimation.joint_model import M_E, JointModel
-from estimation.training import angular_errors_deg, torch_forward, train_joint_model
-from plants.sim.training_rig import collect, fibonacci_cap_cells, hinge_angles, sample_cap
+from tdcr.estimation.joint_data import CSV_COLUMNS, JointDataset
+from tdcr.estimation.joint_model import M_E, JointModel
+from tdcr.estimation.training import angular_errors_deg, torch_forward, train_joint_model
+from tdcr.plants.sim.training_rig import collect, fibonacci_cap_cells, hinge_angles, sample_cap
 from scipy.spatial.transform import Rotation
 
 

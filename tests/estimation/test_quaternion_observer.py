@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from estimation.estimate import Health
-from estimation.quaternion import QuaternionObserver
-from experiments.metrics import score
-from plants.measurements import AttitudeFrame, GroundTruth
-from plants.sim import scenarios
+from tdcr.estimation.estimate import Health
+from tdcr.estimation.quaternion import QuaternionObserver
+from tdcr.experiments.metrics import score
+from tdcr.plants.measurements import AttitudeFrame, GroundTruth
+from tdcr.plants.sim import scenarios
 from tests.plants.sim.helpers import quiet
 
 

@@ -4,12 +4,12 @@ import json
 import subprocess
 import sys
 
-from estimation.observers import VARIANTS
-from plants.sim.scenarios import NAMES
+from tdcr.estimation.observers import VARIANTS
+from tdcr.plants.sim.scenarios import NAMES
 
 
 def test_evaluate_writes_a_table_of_every_variant_and_scenario(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "experiments.cli", "evaluate", "--trials", "1", "--seconds", "3",
+    proc = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "evaluate", "--trials", "1", "--seconds", "3",
                            "--init-seconds", "6", "--poses", "1500", "--cyclic-seconds", "12", "--hold-seconds", "8",
                            "--out", str(tmp_path), "--json"],
                           capture_output=True, text=True, check=True)
@@ -31,6 +31,6 @@ def test_evaluate_writes_a_table_of_every_variant_and_scenario(tmp_path):
     assert all(set(d) == {"cyclic", "hold"} and min(d.values()) >= 0 for d in result["drift_mm_per_50s"].values())
     fixes = result["magnetic_fix_error_deg"]
     assert fixes["fixes"] > 0 and 0 < fixes["median_deg"] <= fixes["p95_deg"] < 90
-    from estimation.calibration import RobotCalibration
+    from tdcr.estimation.calibration import RobotCalibration
 
     assert RobotCalibration.load(tmp_path / "calibration.npz").n_boards == 10

@@ -9,7 +9,7 @@ import pytest
 
 def test_pid_reaches_holds_and_recovers_from_the_load(tmp_path):
     out = tmp_path / "hh.mcap"
-    proc = subprocess.run([sys.executable, "-m", "experiments.cli", "height-hold", "--controller", "pid",
+    proc = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "height-hold", "--controller", "pid",
                            "--out", str(out), "--json"], capture_output=True, text=True, check=True)
     r = json.loads(proc.stdout.strip().splitlines()[-1])
     est, true = r["estimated"], r["true"]
@@ -22,14 +22,14 @@ def test_pid_reaches_holds_and_recovers_from_the_load(tmp_path):
     # on the true height too: the observer shortens its links by the tendons' tension under the load
     assert true["recovery_time_s"] is not None and abs(true["steady_state_error_mm"]) < 1.0
     assert out.exists() and out.with_suffix(".png").stat().st_size > 10_000
-    from experiments.recording import read_recording
+    from tdcr.experiments.recording import read_recording
 
     rec = read_recording(out)
     assert rec.complete and rec.metadata["experiment"] == "height-hold"
 
 
 def test_bad_protocol_arguments_are_rejected():
-    from experiments.height_hold import run
+    from tdcr.experiments.height_hold import run
 
     with pytest.raises(ValueError, match="at least 40 s"):
         run(seconds=10.0, out=None)
@@ -40,8 +40,8 @@ def test_bad_protocol_arguments_are_rejected():
 
 
 def test_mpc_reaches_the_target_faster_than_pid_with_less_overshoot():
-    from ctrl.env import TendonRobotEnv
-    from experiments.height_hold import run
+    from tdcr.ctrl.env import TendonRobotEnv
+    from tdcr.experiments.height_hold import run
 
     env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,))
     pid = run(controller="pid", env=env, out=None)["true"]
@@ -56,8 +56,8 @@ def test_mpc_reaches_the_target_faster_than_pid_with_less_overshoot():
 
 def test_without_the_compression_model_the_loaded_tip_reads_low():
     """The paper's fixed-length chain under ~20 N of tendon tension: the true tip ends mm above the estimate."""
-    from ctrl.env import TendonRobotEnv
-    from experiments.height_hold import run
+    from tdcr.ctrl.env import TendonRobotEnv
+    from tdcr.experiments.height_hold import run
 
     env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,), compensate_compression=False)
     r = run(env=env, out=None)

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimation.chain import backbone_points, tip_height_m
-from estimation.estimate import Estimate
-from experiments.metrics import fit_heading_rad, score
-from plants.measurements import GroundTruth
+from tdcr.estimation.chain import backbone_points, tip_height_m
+from tdcr.estimation.estimate import Estimate
+from tdcr.experiments.metrics import fit_heading_rad, score
+from tdcr.plants.measurements import GroundTruth
 
 L = 0.029
 
@@ -69,7 +69,7 @@ def _estimate(t, points):
 
 def test_drift_is_the_tips_trend_per_50s_averaged_over_xyz():
     """A tip creeping (1, -2, 0.5) mm per 50 s under a 10 s cycle: the cycle averages out, the trend stays."""
-    from experiments.metrics import drift_mm_per_50s
+    from tdcr.experiments.metrics import drift_mm_per_50s
 
     t = np.arange(0.0, 500.0, 0.06)
     trend = np.array([1.0, -2.0, 0.5]) * 1e-3 / 50.0
@@ -85,7 +85,7 @@ def test_drift_is_the_tips_trend_per_50s_averaged_over_xyz():
 
 def test_fix_errors_are_the_angles_to_the_truth_at_coil_activation():
     """Fixes equal to the truth (after the fitted heading) err by zero; one tilted by 5 deg errs by 5 deg."""
-    from experiments.metrics import align, fix_errors_deg, magnetic_errors
+    from tdcr.experiments.metrics import align, fix_errors_deg, magnetic_errors
 
     truth, est = truth_and_estimates(heading=0.7)
     a = align(est, truth)

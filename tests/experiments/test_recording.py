@@ -10,9 +10,9 @@ import time
 import numpy as np
 import pytest
 
-from experiments.recording import RecordingError, RecordingWriter, read_recording
-from plants.measurements import AttitudeFrame, GroundTruth, MagRound, SpoolState, records_equal
-from plants.sim.plant import SimPlant
+from tdcr.experiments.recording import RecordingError, RecordingWriter, read_recording
+from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound, SpoolState, records_equal
+from tdcr.plants.sim.plant import SimPlant
 from tests.plants.sim.helpers import wind
 
 
@@ -53,8 +53,8 @@ def test_a_killed_run_leaves_a_readable_file(tmp_path):
     path = tmp_path / "killed.mcap"
     script = textwrap.dedent(f"""
         import sys
-        from experiments.recording import RecordingWriter
-        from plants.sim.plant import SimPlant
+        from tdcr.experiments.recording import RecordingWriter
+        from tdcr.plants.sim.plant import SimPlant
         plant = SimPlant(seed=3)
         w = RecordingWriter({str(path)!r}, {{"seed": 3}}, chunk_size=8 * 1024)
         while True:

@@ -3,10 +3,10 @@ import math
 
 import pytest
 
-from plants.config_io import ConfigError
-from plants.robot import RobotConfig
-from plants.sim.model import compile_model
-from plants.sim.spread import sample_spread
+from tdcr.plants.config_io import ConfigError
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.model import compile_model
+from tdcr.plants.sim.spread import sample_spread
 import numpy as np
 
 

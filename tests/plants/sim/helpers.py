@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.measurements import GroundTruth
-from plants.robot import RobotConfig
-from plants.sim.plant import SimPlant
+from tdcr.plants.measurements import GroundTruth
+from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.plant import SimPlant
 
 
 def quiet(config: RobotConfig, **realism) -> RobotConfig:

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from plants.robot import CoilConfig
-from plants.sim.coil import (FastCoilField, dipole_field, fast_field_for, loop_on_axis_field, magnetic_moment_C,
+from tdcr.plants.robot import CoilConfig
+from tdcr.plants.sim.coil import (FastCoilField, dipole_field, fast_field_for, loop_on_axis_field, magnetic_moment_C,
                              neighbour_rest_point_C, pulse_current_A, reference_field_C, trace_radius, trace_vertices_C)
 
 FAST_MAX_REL_ERROR = 1e-3  # the bound the docs state for the neighbour's reachable box
@@ -71,7 +71,7 @@ def test_pulse_gives_100_uT_at_the_resting_neighbour(fast, config):
 
 def test_table_is_cached_and_reloaded(tmp_path, monkeypatch, config):
     monkeypatch.setenv("TDCR_CACHE_DIR", str(tmp_path))
-    from plants.sim.coil import FieldBox
+    from tdcr.plants.sim.coil import FieldBox
     box = FieldBox((-0.002, -0.002, -0.03), (0.002, 0.002, -0.027), 0.001)
     first = FastCoilField(config.coil, box)
     files = list(tmp_path.glob("coil_table_*.npy"))

@@ -3,8 +3,8 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from plants.sim.coil import dipole_field
-from plants.sim.fast_sensors import ambient_field_S, game_rotation_report, magnetometer_bits
+from tdcr.plants.sim.coil import dipole_field
+from tdcr.plants.sim.fast_sensors import ambient_field_S, game_rotation_report, magnetometer_bits
 
 
 def test_ambient_field_is_earth_plus_rotor_dipoles_in_the_board_frame():

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from plants.sim.plant import SimPlant
+from tdcr.plants.sim.plant import SimPlant
 from tests.plants.sim.helpers import last_truth, quiet, relative_bends_rad, wind
 
 
@@ -99,7 +99,7 @@ def test_single_joint_static_equilibrium(config):
 def test_joint_friction_holds_a_hysteresis_loop(config):
     """A joint driven up and back down by a slow external torque ends on different sides of its
     friction-free equilibrium: the loop's width is about 2 F / k (Coulomb friction F)."""
-    from plants.sim.plant import HandForce
+    from tdcr.plants.sim.plant import HandForce
 
     def angle_at(cfg, down: bool) -> float:
         plant = SimPlant(cfg, seed=0, planar=True)
@@ -125,7 +125,7 @@ def test_joint_friction_holds_a_hysteresis_loop(config):
 
 def test_thirty_minutes_at_the_defaults_stay_finite_and_within_limits(config):
     """Cyclic curls into the joint stops for 30 min of simulated time (the paper's static-hold length)."""
-    from plants.sim import scenarios
+    from tdcr.plants.sim import scenarios
 
     sc = scenarios.build("3d-curl", config, seed=11)
     plant = sc.make_plant(config, seed=11, truth_rate_hz=10.0)
@@ -157,7 +157,7 @@ def test_spool_states_report_dynamixel_register_resolution(config):
 
 def test_present_current_reads_the_tendon_tension_of_torque_on_servos(config):
     """I = T r / k_t (plus 5 mA noise, 2.69 mA units) while the servo holds; zero while torque-off."""
-    from plants.measurements import GroundTruth, SpoolState
+    from tdcr.plants.measurements import GroundTruth, SpoolState
 
     plant = SimPlant(config, seed=5)
     plant.set_torque_enabled(np.array([True, False, False, False]))

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from plants.sim.model import compile_model
-from plants.sim.plant import HandForce, SimPlant
-from plants.sim.spread import sample_spread
+from tdcr.plants.sim.model import compile_model
+from tdcr.plants.sim.plant import HandForce, SimPlant
+from tdcr.plants.sim.spread import sample_spread
 from tests.plants.sim.helpers import last_truth, quiet
 
 
@@ -45,8 +45,8 @@ def test_manufacturing_spread_switch(config):
 
 
 def test_motor_stray_field_moves_with_the_spool_only_when_on(config):
-    from plants.sim.fast_sensors import ambient_field_S
-    from plants.sim.plant import MOTOR_GEAR_RATIO
+    from tdcr.plants.sim.fast_sensors import ambient_field_S
+    from tdcr.plants.sim.plant import MOTOR_GEAR_RATIO
 
     for on in (True, False):
         plant = SimPlant(quiet(config, motor_stray_field=on), seed=3)

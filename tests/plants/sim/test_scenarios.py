@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from plants.measurements import GroundTruth, records_equal
-from plants.sim import scenarios
+from tdcr.plants.measurements import GroundTruth, records_equal
+from tdcr.plants.sim import scenarios
 
 
 def drive(sc, plant, seconds):
@@ -75,11 +75,11 @@ def test_unknown_scenario_is_named_in_the_error(config):
 
 def test_cli_simulate_writes_a_recording_and_a_plot(tmp_path):
     out = tmp_path / "run.mcap"
-    proc = subprocess.run([sys.executable, "-m", "experiments.cli", "simulate", "--scenario", "3d-curl", "--seconds", "2",
+    proc = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "simulate", "--scenario", "3d-curl", "--seconds", "2",
                            "--seed", "1", "--out", str(out), "--json"], capture_output=True, text=True, check=True)
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["attitude_frames"] >= 30 and summary["frame_rate_hz"] == pytest.approx(16.7, abs=0.6)
     assert out.exists() and out.with_suffix(".png").exists()
-    bad = subprocess.run([sys.executable, "-m", "experiments.cli", "simulate", "--seconds", "-1", "--out", str(out)],
+    bad = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "simulate", "--seconds", "-1", "--out", str(out)],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "expected a positive duration" in bad.stderr

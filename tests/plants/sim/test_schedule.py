@@ -5,10 +5,10 @@ import itertools
 import numpy as np
 import pytest
 
-from plants.measurements import AttitudeFrame, MagRound
-from plants.robot import BusConfig
-from plants.sim import schedule
-from plants.sim.plant import SimPlant
+from tdcr.plants.measurements import AttitudeFrame, MagRound
+from tdcr.plants.robot import BusConfig
+from tdcr.plants.sim import schedule
+from tdcr.plants.sim.plant import SimPlant
 
 
 def take_until(bus, n_boards, t_end_s):

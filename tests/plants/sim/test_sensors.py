@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from plants.measurements import AttitudeFrame, MagRound
-from plants.sim.imu import GameRotationVector
-from plants.sim.magnetometer import MagnetometerBank, coil_fraction
-from plants.sim.plant import SimPlant
-from plants.sim.spread import sample_spread
+from tdcr.plants.measurements import AttitudeFrame, MagRound
+from tdcr.plants.sim.imu import GameRotationVector
+from tdcr.plants.sim.magnetometer import MagnetometerBank, coil_fraction
+from tdcr.plants.sim.plant import SimPlant
+from tdcr.plants.sim.spread import sample_spread
 from tests.plants.sim.helpers import quiet, wind
 
 
