@@ -22,6 +22,7 @@ REGISTRY: dict[str, tuple[str, str]] = {
     "mpc_shape_solve_ms": ("tdcr.benchmarks.control", "mpc_shape_solve"),
     "env_steps_per_s": ("tdcr.benchmarks.control", "env_steps"),
     "vector_env_steps_per_s": ("tdcr.benchmarks.control", "vector_env_steps"),
+    "long_run_rss_growth_mb": ("tdcr.benchmarks.memory", "long_run_rss"),
 }
 
 

@@ -26,7 +26,7 @@ def mpc_height_solve(quick: bool = False) -> list[dict]:
         target = obs["target_height_m"].copy()
         obs, *_ = env.step(action)
         obs["target_height_m"][:] = target
-    t = np.array(mpc.solve_ms[1:])  # the first solve builds qpOASES' workspace
+    t = np.array(list(mpc.solve_ms)[1:])  # the first solve builds qpOASES' workspace
     return [{"name": "mpc_height_solve_ms_median", "value": float(np.median(t)), "unit": f"ms per step, N = 9, {len(t)} steps"},
             {"name": "mpc_height_solve_ms_p99", "value": float(np.percentile(t, 99)), "unit": "ms per step, N = 9"},
             {"name": "mpc_height_step_ms_median", "value": float(np.median(act_ms[1:])),
@@ -90,7 +90,7 @@ def mpc_shape_solve(quick: bool = False) -> list[dict]:
             action = mpc.act(obs)
             steps.append(1e3 * (time.perf_counter() - t0))
             obs, *_ = env.step(action)
-        times.extend(mpc.solve_ms[1:])
+        times.extend(list(mpc.solve_ms)[1:])
     env.close()
     t, s = np.array(times), np.array(steps[1:])
     return [{"name": "mpc_shape_solve_ms_median", "value": float(np.median(t)), "unit": f"ms per step, N = 9, {len(t)} steps"},

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from tdcr.estimation.fused import FusedObserver
-from tdcr.experiments.recording import RecordingWriter, iter_records
+from tdcr.experiments.recording import RecordingReader, RecordingWriter
 from tdcr.plants.measurements import AttitudeFrame
 from tdcr.plants.robot import RobotConfig
 from tdcr.plants.sim import scenarios
@@ -32,9 +32,10 @@ def replay_frames(quick: bool = False) -> list[dict]:
         obs = FusedObserver(config.n_boards, config.pivot_spacing_m, model)
         frames = 0
         t0 = time.perf_counter()
-        for record in iter_records(path):
-            obs.update(record)
-            frames += isinstance(record, AttitudeFrame)
+        with RecordingReader(path) as reader:
+            for record in reader:
+                obs.update(record)
+                frames += isinstance(record, AttitudeFrame)
         wall = time.perf_counter() - t0
     return [{"name": "replay_frames_per_s", "value": frames / wall,
              "unit": f"attitude frames per wall s, reading the MCAP and the fused update ({seconds / 60:.0f} min, "

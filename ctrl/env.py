@@ -25,11 +25,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from scipy.spatial.transform import Rotation
 
 from tdcr.estimation.chain import joint_bends_rad
 from tdcr.estimation.compression import LinkCompression
 from tdcr.estimation.estimate import Estimate
+from tdcr.plants.checks import check_real, check_seed
 from tdcr.plants.measurements import GroundTruth, SpoolState
 from tdcr.plants.robot import RobotConfig
 
@@ -40,6 +42,13 @@ REWARD_SCALE_M = 0.010
 STOP_MARGIN_DEG = 2.5
 #: the observation's clock saturates here (a day)
 MAX_TIME_S = 86400.0
+
+
+def _check_number(name: str, value, lo: float, hi: float, unit: str, *, lo_open: bool = False) -> None:
+    try:
+        check_real(value, name, lo, hi, lo_open=lo_open, unit=unit)
+    except ValueError as err:
+        raise ValueError(f"env: {err}") from None
 
 
 def height_reward(achieved_m: float | np.ndarray, desired_m: float | np.ndarray) -> float | np.ndarray:
@@ -104,6 +113,16 @@ class TendonRobotEnv(gym.Env):
             raise ValueError(f"env: expected n_modules to match the config ({config.n_modules}), got {n_modules}")
         if shape_targets not in ("reachable", "arc"):
             raise ValueError(f"env: expected shape_targets 'reachable' or 'arc', got {shape_targets!r}")
+        reach = config.n_modules * config.pivot_spacing_m
+        if target_height_m is not None:
+            _check_number("target_height_m", target_height_m, 0.0, 2 * reach, "m")
+        _check_number("settle_s", settle_s, 0.0, MAX_TIME_S, "s")
+        _check_number("limit_hold_s", limit_hold_s, 0.0, MAX_TIME_S, "s", lo_open=True)
+        _check_number("max_tension_N", max_tension_N, 0.0, 1e6, "N", lo_open=True)
+        try:
+            check_seed(robot_seed, "robot_seed")
+        except ValueError as err:
+            raise ValueError(f"env: {err}") from None
         self.task, self.config, self.render_mode = task, config, render_mode
         self.shape_targets = shape_targets
         self.compensate_compression = compensate_compression
@@ -170,6 +189,8 @@ class TendonRobotEnv(gym.Env):
                 self._joint_model = sim_joint_model(self.config)
             if self._calibration is None:
                 self._calibration = sim_calibration(self.config, self._joint_model, robot_seed=self.robot_seed)
+            self._joint_model.check_robot(self.config)
+            self._calibration.check_robot(self.config.n_boards)
             cls = FusedObserver if spec == "fused" else MagneticObserver
             # a calibrated robot whose boards were powered together: fixes from the first frame on
             # the links shortened by the tendons' tension (from the servos' current): under a tip load the
@@ -191,6 +212,7 @@ class TendonRobotEnv(gym.Env):
         else:
             self.observer.reset()
         self._estimate: Estimate | None = None
+        self.terminated = False
         self._spool = np.zeros(self.config.tendons.count)
         self._truth: GroundTruth | None = None
         self.spool_reference_rad = np.zeros(self.config.tendons.count)
@@ -198,7 +220,7 @@ class TendonRobotEnv(gym.Env):
         self.faults = 0
         self.t0_s = 0.0
         self._to_base = Rotation.identity()
-        self.target = 0.0 if self.task == "height" else np.zeros((self.config.n_modules + 1, 3))
+        self.target = self._draw_target(options or {})  # checked before the settle's work
         # q^0 capture (the observer's first frames) and the settle at zero command
         settle: list[np.ndarray] = []
         while self._estimate is None or self._estimate.t_s < self.settle_s:
@@ -209,10 +231,14 @@ class TendonRobotEnv(gym.Env):
         self.t0_s = self._estimate.t_s
         # the robot's base frame (tendon 0 toward +x): the observer's world turned by the base's heading at q^0
         self._to_base = Rotation.from_rotvec([0.0, 0.0, -self._base_heading_rad()])
-        self.target = self._draw_target(options or {})
         return self._observation(), self._info()
 
     def step(self, action):
+        if self.plant is None or getattr(self, "_estimate", None) is None:
+            raise ResetNeeded("env: expected reset() before step()")
+        if self.terminated:
+            raise ResetNeeded("env: expected reset() after the episode terminated "
+                               f"({self._terminated_because}); the spools were commanded to zero when it did")
         a = np.asarray(action, dtype=float).reshape(-1)
         if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"env: expected a finite action of shape {self.action_space.shape}, got {np.shape(action)}")
@@ -227,6 +253,9 @@ class TendonRobotEnv(gym.Env):
             self.faults += 1
         dt = self._estimate.t_s - t_before
         terminated, why = self._safety(dt, fault)
+        if terminated:  # stop driving at once: on a real plant nothing else would
+            self.terminated, self._terminated_because = True, why
+            self.plant.command(np.zeros(self.config.tendons.count))
         reward = self._reward()
         info = self._info()
         if why:
@@ -251,8 +280,10 @@ class TendonRobotEnv(gym.Env):
                 return
 
     def _draw_target(self, options: dict):
+        reach = self.config.n_modules * self.config.pivot_spacing_m
         if self.task == "height":
             if "target_height_m" in options:
+                _check_number("target_height_m", options["target_height_m"], 0.0, 2 * reach, "m")
                 return float(options["target_height_m"])
             if self.fixed_target_m is not None:
                 return float(self.fixed_target_m)
@@ -261,6 +292,9 @@ class TendonRobotEnv(gym.Env):
             t = np.asarray(options["target_backbone_m"], dtype=float)
             if t.shape != (self.config.n_modules + 1, 3):
                 raise ValueError(f"env: expected target_backbone_m of shape {(self.config.n_modules + 1, 3)}, got {t.shape}")
+            if not np.all(np.isfinite(t)) or np.any(np.abs(t) > reach):
+                raise ValueError(f"env: target_backbone_m: expected finite points within the robot's reach "
+                                 f"({reach:.3f} m), got {t.tolist()}")
             return t
         if self.shape_targets == "arc":
             bend = float(self.np_random.uniform(np.radians(1.0), np.radians(4.0)))

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tdcr.plants.files import cached_file, save_atomically
+from tdcr.plants.files import cached_file, write_atomically
 from tdcr.plants.robot import RobotConfig
 
 #: identification: the ramp's speed (slow enough to be quasi-static) and how far it goes
@@ -75,7 +75,7 @@ def identify_height_map(config: RobotConfig, *, tendon: int = 0, robot_seed: int
     table = HeightMap(grid, np.maximum.accumulate(np.interp(grid, s, h)), 0.15)
     hm = HeightMap(grid, table.height_m, _fit_lag(config, tendon, robot_seed, table))
     if use_cache:
-        save_atomically(path, lambda tmp: np.savez(tmp, spool_rad=hm.spool_rad, height_m=hm.height_m, lag_s=hm.lag_s))
+        write_atomically(path, lambda f: np.savez(f, spool_rad=hm.spool_rad, height_m=hm.height_m, lag_s=hm.lag_s))
     return hm
 
 

@@ -14,9 +14,17 @@ the map's offset (a disturbance estimate, d <- d + beta (h - h_pred)), and
          h_k <= h* + overshoot_m + e_k, e_k >= 0 (a soft ceiling: the slack e).
 
 Near the target a swing damping term (``swing_damping``) is added outside the QP.
-A solve that fails, or takes longer than ``budget_s``, is replaced by a safe
-command (the previous command decayed toward zero, never unwinding past
-neutral) and counted in ``stats``.
+A solve that fails is replaced by a safe command (the previous command decayed
+toward zero, never unwinding past neutral) and counted in ``stats``. A solve
+that takes longer than ``budget_s`` is counted as an overrun; what happens to
+its result depends on whose clock the loop runs on (``deadline``):
+
+* ``"wall"`` (a real plant): the control period is wall-clock time, so a late
+  result is stale; it is discarded for the safe command.
+* ``"count"`` (a simulated plant, the default of the simulation's runners): the
+  plant waits for the policy, so a late result is still on time in simulated
+  time; it is kept. A seeded simulated run then gives the same result however
+  loaded the machine is.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import contextlib
 import os
 import sys
 import time
+from collections import deque
 
 import numpy as np
 
@@ -51,20 +60,33 @@ def frame_period_s(config: RobotConfig) -> float:
     return config.n_boards * (b.block_s + b.block_gap_s) / (1.0 - b.coil_on_s / b.pair_period_s)
 
 
+DEADLINES = ("wall", "count")
+#: solve times kept for the median and p99 in ``stats`` (the latest; counts cover every solve)
+SOLVE_HISTORY = 4096
+
+
 class _SolveLog:
     """What both MPCs keep about their solves: times, failures, overruns, and the timed call itself."""
 
     budget_s: float
+    deadline: str
+
+    def _check_deadline(self, deadline: str) -> str:
+        if deadline not in DEADLINES:
+            raise ValueError(f"MPC: expected deadline 'wall' (a real plant: late solves are discarded) or 'count' "
+                             f"(a simulated plant: late solves are kept and counted), got {deadline!r}")
+        return deadline
 
     def _clear_log(self) -> None:
-        self.solve_ms: list[float] = []
+        self.solve_ms: deque[float] = deque(maxlen=SOLVE_HISTORY)
+        self.solves = 0
         self.failures = 0
         self.overruns = 0
 
     @property
     def stats(self) -> dict:
         t = np.array(self.solve_ms) if self.solve_ms else np.zeros(1)
-        return {"solves": len(self.solve_ms), "failures": self.failures, "overruns": self.overruns,
+        return {"solves": self.solves, "failures": self.failures, "overruns": self.overruns, "deadline": self.deadline,
                 "solve_ms_median": round(float(np.median(t)), 3), "solve_ms_p99": round(float(np.percentile(t, 99)), 3)}
 
     def _decayed(self, v):
@@ -72,20 +94,23 @@ class _SolveLog:
         return np.sign(v) * np.maximum(0.0, np.abs(v) - self.a_max * self.dt)
 
     def _timed_solve(self, solver, *args):
-        """The solver's outputs as numpy arrays, or None if it failed, gave non-finite values or overran."""
+        """The solver's outputs as numpy arrays, or None if it failed, gave non-finite values or (with the
+        wall-clock deadline) overran its budget."""
         t0 = time.perf_counter()
         try:
-            with _quiet_stdout() if not self.solve_ms else contextlib.nullcontext():
+            with _quiet_stdout() if not self.solves else contextlib.nullcontext():
                 out = [np.asarray(x) for x in solver(*args)]
             ok = bool(solver.stats().get("success", True)) and all(np.all(np.isfinite(x)) for x in out)
         except RuntimeError:
             ok, out = False, None
         elapsed = time.perf_counter() - t0
         self.solve_ms.append(1e3 * elapsed)
-        if ok and elapsed <= self.budget_s:
-            return out
+        self.solves += 1
+        late = elapsed > self.budget_s
         self.failures += not ok
-        self.overruns += ok and elapsed > self.budget_s
+        self.overruns += ok and late
+        if ok and (not late or self.deadline == "count"):
+            return out
         return None
 
 
@@ -100,7 +125,9 @@ class HeightMPC(_SolveLog):
     height_map : the reduced model (identified from the simulated robot when None)
     horizon : H, frames
     dt_s : the control period (one attitude frame)
-    budget_s : the time a solve may take before its result is discarded
+    budget_s : the time a solve may take before it counts as an overrun
+    deadline : "wall" (a real plant: an overrun's result is discarded) or "count" (a simulated plant: it is kept;
+        the run does not depend on the machine's load)
     swing_damping, swing_band_m : within ``swing_band_m`` of the target the command is reduced by
         ``swing_damping`` (rad/s per m/s) times the measured height rate. The reduced model has no swing
         mode; under the 500 g load the chain rings at ~1.7 Hz, and this damps it (3 seeds: recovery
@@ -110,7 +137,8 @@ class HeightMPC(_SolveLog):
     def __init__(self, config: RobotConfig, *, tendon: int = 0, target_m: float = 0.040, height_map=None,
                  horizon: int = 20, dt_s: float | None = None, q: float = 1.0 / 0.005**2, r: float = 1e-3,
                  r_d: float = 1.0, overshoot_m: float = 0.0005, beta: float = 0.3, budget_s: float = 0.040,
-                 robot_seed: int = 0, swing_damping: float = 15.0, swing_band_m: float = 0.005) -> None:
+                 robot_seed: int = 0, swing_damping: float = 15.0, swing_band_m: float = 0.005,
+                 deadline: str = "wall") -> None:
         if not 0 <= tendon < config.tendons.count:
             raise ValueError(f"MPC: expected a tendon index in 0..{config.tendons.count - 1}, got {tendon}")
         if horizon < 2:
@@ -126,6 +154,7 @@ class HeightMPC(_SolveLog):
         self.v_max = config.spool.velocity_limit_rad_s
         self.a_max = config.spool.acceleration_limit_rad_s2
         self.beta, self.budget_s = beta, budget_s
+        self.deadline = self._check_deadline(deadline)
         self.swing_damping, self.swing_band_m = swing_damping, swing_band_m
         with _quiet_stdout():
             self._solver = self._build(q, r, r_d, overshoot_m)
@@ -243,13 +272,14 @@ class ShapeMPC(_SolveLog):
 
     over the points p_1..p_N; d corrects the model's offset from the estimate
     (d <- d + beta (p - p_pred)). The tendons get (w_x, w_y, -w_x, -w_y): each
-    antagonist pays out what its agonist winds. Failed or late solves fall back
-    to a decaying command and are counted, as in :class:`HeightMPC`.
+    antagonist pays out what its agonist winds. Failed solves (and, with the
+    wall-clock ``deadline``, late ones) fall back to a decaying command and are
+    counted, as in :class:`HeightMPC`.
     """
 
     def __init__(self, config: RobotConfig, *, bend_map=None, horizon: int = 15, dt_s: float | None = None,
                  sigma_m: float = 0.005, r: float = 1e-3, r_d: float = 0.5, beta: float = 0.3,
-                 budget_s: float = 0.050, robot_seed: int = 0) -> None:
+                 budget_s: float = 0.050, robot_seed: int = 0, deadline: str = "wall") -> None:
         if config.tendons.count != 4:
             raise ValueError(f"shape MPC: expected 4 tendons (two antagonistic pairs), got {config.tendons.count}")
         if bend_map is None:
@@ -263,6 +293,7 @@ class ShapeMPC(_SolveLog):
         self.v_max = config.spool.velocity_limit_rad_s
         self.a_max = config.spool.acceleration_limit_rad_s2
         self.beta, self.budget_s = beta, budget_s
+        self.deadline = self._check_deadline(deadline)
         self.M = 3 * config.n_modules
         with _quiet_stdout():
             self._solver = self._build(1.0 / sigma_m**2, r, r_d)

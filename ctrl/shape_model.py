@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from tdcr.plants.files import cached_file, save_atomically
+from tdcr.plants.files import cached_file, write_atomically
 from tdcr.plants.robot import RobotConfig
 
 RAMP_RAD_S = 0.3
@@ -135,7 +135,7 @@ def identify_bend_map(config: RobotConfig, *, robot_seed: int = 0, use_cache: bo
     bends = np.column_stack([np.interp(grid, *_increasing(pull, data[:, 1 + j])) for j in range(config.n_modules)])
     bm = BendMap(grid, np.maximum(bends, 0.0), config.pivot_spacing_m)
     if use_cache:
-        save_atomically(path, lambda tmp: np.savez(tmp, pull_rad=bm.pull_rad, bend_rad=bm.bend_rad))
+        write_atomically(path, lambda f: np.savez(f, pull_rad=bm.pull_rad, bend_rad=bm.bend_rad))
     return bm
 
 

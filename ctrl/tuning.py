@@ -3,22 +3,37 @@
 Each trial runs the height-hold protocol (``ctrl/protocol.py``) on a vector of
 simulated robots, each with its own manufacturing spread (``robot_seed``),
 and scores the true heights (:func:`height_hold_cost`). The study lives in a
-local journal file by default; ``storage`` may instead be a database URL
-(``postgresql://user@host/db``), so that workers on many machines add trials
-to one study: start ``tdcr tune --storage URL --study NAME`` on each.
+local SQLite file by default (``runs/tune/NAME.db``); ``storage`` may instead be
+a database URL (``postgresql://user@host/db``), so that workers on many
+machines add trials to one study: start ``tdcr tune --storage URL --study NAME``
+on each.
+
+A worker that dies (SIGKILL, a lost machine) leaves its trial RUNNING. Every
+database storage runs optuna's heartbeat: a worker beats every ``heartbeat_s``
+while its trial runs, and the next worker to start a trial fails any trial
+silent for three beats and queues it again with the same parameters (up to
+``MAX_RETRIES`` times). A study kept in an older journal file (``NAME.journal``)
+is still opened, without a heartbeat (optuna's journal storage has none).
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from tdcr.ctrl.protocol import HeightHoldProtocol, Trace, run_height_hold
+from tdcr.plants.checks import check_int, check_seed
+from tdcr.plants.files import output_dir
 from tdcr.ctrl.step_response import height_hold_metrics
 
 CONTROLLERS = ("pid", "mpc")
+#: heartbeat period of a running trial (s); a trial silent for GRACE_BEATS beats is failed and retried
+HEARTBEAT_S = 10
+GRACE_BEATS = 3
+MAX_RETRIES = 3
 #: the cost of a robot whose trial was rejected, terminated early, or never settled / recovered
 FAILED_COST = 200.0
 
@@ -66,22 +81,40 @@ def make_robots(n_robots: int, *, n_modules: int = 8, tendon: int = 0, asynchron
     return cls(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
 
 
-def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/tune", seed: int = 0):
-    """The study ``study`` in ``storage`` (a database URL), or in a local journal file; created if new."""
-    import optuna
+def study_storage(study: str, storage: str | None, *, out_dir: str | Path = "runs/tune", heartbeat_s: int = HEARTBEAT_S):
+    """(optuna storage, where, heartbeat on?): a database URL, else the local SQLite file (or an older journal)."""
+    from optuna.exceptions import ExperimentalWarning
+    from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
     if storage is None:
-        from optuna.storages import JournalStorage
-        from optuna.storages.journal import JournalFileBackend
+        out = output_dir(out_dir, "out")
+        journal = out / f"{study}.journal"
+        if journal.exists():  # a study begun before the heartbeat: keep it where it is
+            from optuna.storages import JournalStorage
+            from optuna.storages.journal import JournalFileBackend
 
-        path = Path(out_dir) / f"{study}.journal"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        backend = JournalStorage(JournalFileBackend(str(path)))
-        where = str(path)
+            return JournalStorage(JournalFileBackend(str(journal))), str(journal), False
+        path = out / f"{study}.db"
+        storage, where = f"sqlite:///{path.resolve()}", str(path)
+    elif "://" not in storage:
+        raise ValueError(f"tune: expected a database URL such as postgresql://user@host/db, got {storage!r}")
     else:
-        if "://" not in storage:
-            raise ValueError(f"tune: expected a database URL such as postgresql://user@host/db, got {storage!r}")
-        backend, where = storage, storage.split("@")[-1]
+        where = storage.split("@")[-1]
+    if isinstance(heartbeat_s, bool) or not isinstance(heartbeat_s, int) or heartbeat_s < 1:
+        raise ValueError(f"tune: expected a heartbeat period of at least 1 s (an integer), got {heartbeat_s!r}")
+    with warnings.catch_warnings():  # optuna marks its heartbeat experimental; it is what we rely on
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        rdb = RDBStorage(storage, heartbeat_interval=heartbeat_s, grace_period=GRACE_BEATS * heartbeat_s,
+                         heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRIES))
+    return rdb, where, True
+
+
+def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/tune", seed: int = 0,
+               heartbeat_s: int = HEARTBEAT_S):
+    """The study ``study`` in ``storage`` (:func:`study_storage`), created if new; and where it lives."""
+    import optuna
+
+    backend, where, _ = study_storage(study, storage, out_dir=out_dir, heartbeat_s=heartbeat_s)
     sampler = optuna.samplers.TPESampler(seed=seed + os.getpid())  # workers explore differently
     return optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True,
                                sampler=sampler), where
@@ -89,21 +122,23 @@ def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/t
 
 def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: int = 20, robots: int = 2,
          controller: str = "pid", seed: int = 0, out_dir: str | Path = "runs/tune", progress: bool = True,
-         seconds: float = 40.0) -> dict:
+         seconds: float = 40.0, heartbeat_s: int = HEARTBEAT_S) -> dict:
     """Run ``trials`` trials of the study in this process; return the study's best so far and this worker's count."""
     if controller not in CONTROLLERS:
         raise ValueError(f"tune: expected a controller among {', '.join(CONTROLLERS)}, got {controller!r}")
-    if trials < 1 or robots < 1:
-        raise ValueError(f"tune: expected trials >= 1 and robots >= 1, got {trials} and {robots}")
+    check_int(trials, "trials", 1, 100_000)
+    check_int(robots, "robots", 1, 256)
+    check_seed(seed)
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     protocol = HeightHoldProtocol(seconds=seconds)
-    opened, where = open_study(study, storage, out_dir=out_dir, seed=seed)
+    opened, where = open_study(study, storage, out_dir=out_dir, seed=seed, heartbeat_s=heartbeat_s)
     envs = make_robots(robots)
     configs = envs.get_attr("config")
 
     def objective(trial) -> float:
+        trial.set_user_attr("worker_pid", os.getpid())  # at the start: a killed worker's trial names it
         params = suggest(trial, controller)
         if controller == "pid":
             from tdcr.ctrl.pid import HeightPID
@@ -113,11 +148,10 @@ def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: 
         else:
             from tdcr.ctrl.mpc import HeightMPC
 
-            policies = [HeightMPC(c, tendon=0, target_m=protocol.target_m, robot_seed=k, **params)
+            policies = [HeightMPC(c, tendon=0, target_m=protocol.target_m, robot_seed=k, deadline="count", **params)
                         for k, c in enumerate(configs)]
         traces = run_height_hold(envs, policies, protocol, seed=[seed + 1000 * trial.number + k for k in range(robots)])
         costs = [height_hold_cost(tr, protocol) for tr in traces]
-        trial.set_user_attr("worker_pid", os.getpid())
         trial.set_user_attr("costs", costs)
         return float(np.mean(costs))
 

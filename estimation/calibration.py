@@ -17,10 +17,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tdcr.estimation.chain import angle_between
-from tdcr.plants.files import require_file
+from tdcr.plants.files import read_npz_artifact, require_file, write_atomically
 
 #: version of the saved robot calibration (docs/calibration.md)
 CALIBRATION_FORMAT_VERSION = 1
+#: the file's "kind" in its metadata (a joint model is refused as a calibration, and the reverse)
+CALIBRATION_KIND = "robot_calibration"
 
 
 @dataclass(frozen=True)
@@ -185,27 +187,25 @@ class RobotCalibration:
         return len(self.iron_W)
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        meta = {"format_version": CALIBRATION_FORMAT_VERSION, **self.metadata}
-        np.savez(path, iron_W=self.iron_W, hard_iron_T=self.hard_iron_T, alignment=self.alignment,
-                 metadata=np.array(json.dumps(meta)))
-        return path
+        """Write the calibration at exactly ``path`` (atomically)."""
+        meta = {**self.metadata, "format_version": CALIBRATION_FORMAT_VERSION, "kind": CALIBRATION_KIND,
+                "n_modules": self.n_boards - 1}
+        return write_atomically(path, lambda f: np.savez(f, iron_W=self.iron_W, hard_iron_T=self.hard_iron_T,
+                                                         alignment=self.alignment, metadata=np.array(json.dumps(meta))))
 
     @classmethod
     def load(cls, path: str | Path, n_boards: int | None = None) -> "RobotCalibration":
         """Read a saved calibration; with ``n_boards`` also check that it is for a robot of that size."""
-        path = require_file(path, "calibration", "an .npz file written by RobotCalibration.save")
-        with np.load(path, allow_pickle=False) as z:
-            missing = {"iron_W", "hard_iron_T", "alignment", "metadata"} - set(z.files)
-            if missing:
-                raise ValueError(f"calibration: expected arrays iron_W, hard_iron_T, alignment, metadata in {path}, "
-                                 f"missing {', '.join(sorted(missing))}")
-            meta = json.loads(str(z["metadata"]))
-            if meta.get("format_version") != CALIBRATION_FORMAT_VERSION:
-                raise ValueError(f"calibration: expected format version {CALIBRATION_FORMAT_VERSION}, "
-                                 f"got {meta.get('format_version')!r}")
-            cal = cls(z["iron_W"], z["hard_iron_T"], z["alignment"], meta)
-        if n_boards is not None and cal.n_boards != n_boards:
-            raise ValueError(f"calibration: expected {n_boards} boards for this robot, got {cal.n_boards} in {path}")
+        path = require_file(path, "calibration", "an .npz file written by tdcr evaluate or RobotCalibration.save")
+        meta, z = read_npz_artifact(path, "calibration", CALIBRATION_KIND, CALIBRATION_FORMAT_VERSION,
+                                    ("iron_W", "hard_iron_T", "alignment"))
+        cal = cls(z["iron_W"], z["hard_iron_T"], z["alignment"], meta)
+        if n_boards is not None:
+            cal.check_robot(n_boards, f" in {path}")
         return cal
+
+    def check_robot(self, n_boards: int, where: str = "") -> None:
+        """Refuse a calibration made for a robot of another size, naming both module counts."""
+        if self.n_boards != n_boards:
+            raise ValueError(f"calibration: expected one for this robot's {n_boards - 1} modules ({n_boards} boards), "
+                             f"got one for {self.n_boards - 1} modules ({self.n_boards} boards){where}")

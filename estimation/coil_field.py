@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from tdcr.plants.measurements import AttitudeFrame, MagRound, Record
+from tdcr.plants.robot import MAG_FULL_SCALE_T
 
-#: a LIS3MDL at +-4 gauss saturates at 400 uT
-SATURATION_T = 400e-6
+#: a reading at the magnetometer's full scale is saturated (LIS3MDL at +-4 gauss: 400 uT)
+SATURATION_T = MAG_FULL_SCALE_T
 #: a pulse that moved the receiver by less than this is no field (coil or receiver dead)
 MIN_FIELD_T = 5e-6
 

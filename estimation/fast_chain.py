@@ -1,7 +1,10 @@
 """Compiled (numba) kernels for the observers' per-frame arithmetic.
 
+The compiled code is cached beside this module (``__pycache__``, ``cache=True``), keyed by this
+file and holding the module's import name (``tdcr....``): a change of either recompiles it.
+
 * :func:`directions_from_quaternions`: u_i = R(q_i) R(q_i^0)^T e for boards 1..N (eq:directions),
-  checked against ``estimation.chain`` (scipy) in ``tests/estimation/test_fast_chain.py``.
+  checked against ``tdcr.estimation.chain`` (scipy) in ``tests/estimation/test_fast_chain.py``.
 * :func:`rotate_by_rotvecs`: exp([b_i]x) u_i row by row (eq:eskf-state), checked against scipy.
 """
 

@@ -24,6 +24,8 @@ origins removed: Rz(-psi_i) u_i^q and Rz(-psi_i) Q_i.
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -48,6 +50,9 @@ AUTO_RMS_RATIO = 1.5
 AUTO_RMS_MARGIN_RAD = np.radians(0.5)
 #: exponential smoothing of the servo current per reading (compression compensation): ~5 readings, 0.1 s
 CURRENT_SMOOTHING = 0.2
+#: the fixes kept in ``FusedObserver.fixes`` (the latest; ~14 min of a 9-module robot's pulses): memory stays
+#: bounded however long the run; ``on_fix`` streams every fix out
+FIX_HISTORY = 2048
 #: the chain starts right (q^0 is captured hanging straight): a small initial error variance,
 #: so that the first fixes do not replace it outright
 P0_RAD2 = np.radians(0.5) ** 2
@@ -73,12 +78,14 @@ class FusedObserver:
     headings : "shared" (one origin for all boards, the paper), "fit" (one per board, estimated in the
         window) or "auto" (both fitted; per board only if one shared origin explains the window's
         pulses clearly worse; ``headings_found`` says which)
+    on_fix : called with (t_s, joint 0..N-1, u_m (3,)) for every magnetic fix applied; ``fixes`` keeps
+        only the latest FIX_HISTORY of them and ``fix_count`` counts them all
     """
 
     def __init__(self, n_boards: int, pivot_spacing_m: float, model: JointModel, *, iron: np.ndarray | None = None,
                  parent: str = "quaternion", init_s: float = 45.0, sigma_b: float = SIGMA_B_RAD_PER_SQRT_S,
                  sigma_m: float = SIGMA_M_RAD, alignment: np.ndarray | None = None, headings: str = "auto",
-                 update: str = "tangent", compression=None) -> None:
+                 update: str = "tangent", compression=None, on_fix=None) -> None:
         if parent not in ("fused", "quaternion"):
             raise ValueError(f"fused observer: expected parent 'fused' or 'quaternion', got {parent!r}")
         if headings not in ("auto", "fit", "shared"):
@@ -94,6 +101,7 @@ class FusedObserver:
         self.headings = headings
         self.update_mode = update
         self.compression = compression
+        self.on_fix = on_fix
         self.saved_alignment = None if alignment is None else np.asarray(alignment, dtype=float)
         if self.saved_alignment is not None and self.saved_alignment.shape != (n_boards, 3, 3):
             raise ValueError(f"fused observer: expected alignments of shape {(n_boards, 3, 3)}, "
@@ -120,8 +128,9 @@ class FusedObserver:
         self._u_q: np.ndarray | None = None
         self._fix_t = np.full(n, -np.inf)
         self._current_A: np.ndarray | None = None
-        #: every magnetic fix applied: (t_s, joint 0..N-1, u_m (3,)) in the observer's world
-        self.fixes: list[tuple[float, int, np.ndarray]] = []
+        #: the latest magnetic fixes applied: (t_s, joint 0..N-1, u_m (3,)) in the observer's world
+        self.fixes: deque[tuple[float, int, np.ndarray]] = deque(maxlen=FIX_HISTORY)
+        self.fix_count = 0
         self._bad_field = np.zeros(n, dtype=bool)
 
     # --- magnetic fixes ---------------------------------------------------
@@ -151,7 +160,11 @@ class FusedObserver:
         u_m = u_m / np.linalg.norm(u_m)
         self.filters.update(i - 1, u_q, u_m)
         self._fix_t[i - 1] = pulse.t_s
-        self.fixes.append((pulse.t_s, i - 1, u_m))
+        fix = (pulse.t_s, i - 1, u_m)
+        self.fixes.append(fix)
+        self.fix_count += 1
+        if self.on_fix is not None:
+            self.on_fix(fix)
 
     def _fit_alignments(self) -> None:
         """The window's calibration, joint by joint from the base (see the module docstring)."""

@@ -41,6 +41,7 @@ class MagneticObserver(FusedObserver):
         self._bad_field[i - 1] = False
         self.v[i - 1] = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
         self._fix_t[i - 1] = pulse.t_s
+        self.fix_count += 1
 
     def _directions(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Chain the latest fixes from the base: u_i = R_{i-1} v_i, R_i = R_{i-1} Swing(e -> v_i)."""

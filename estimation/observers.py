@@ -49,10 +49,9 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
         from tdcr.estimation.magnetic import MagneticObserver
 
         cls = FusedObserver if name == "fused" else MagneticObserver
+        joint_model.check_robot(config)
         if calibration is not None:
-            if calibration.n_boards != config.n_boards:
-                raise ValueError(f"observer {name!r}: expected a calibration for {config.n_boards} boards, "
-                                 f"got one for {calibration.n_boards}")
+            calibration.check_robot(config.n_boards)
             return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=calibration.iron_W,
                        alignment=calibration.alignment, init_s=init_s)
         return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron, init_s=init_s)

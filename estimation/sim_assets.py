@@ -14,8 +14,8 @@ import hashlib
 import numpy as np
 
 from tdcr.estimation.calibration import RobotCalibration, fit_ellipsoid
-from tdcr.estimation.joint_model import JointModel
-from tdcr.plants.files import cached_file, save_atomically
+from tdcr.estimation.joint_model import JointModel, joint_geometry
+from tdcr.plants.files import cached_file
 from tdcr.plants.robot import RobotConfig
 
 
@@ -35,8 +35,9 @@ def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60,
 
     data = JointDataset.from_rig(collect(config, poses, 3, seed))
     model, _ = train_joint_model(data, holdout_sessions=[2], epochs=epochs, seed=seed)
+    model.metadata["rig_geometry"] = joint_geometry(config)
     if use_cache:
-        save_atomically(path, model.save)
+        model.save(path)
     return model
 
 
@@ -70,5 +71,5 @@ def sim_calibration(config: RobotConfig, model: JointModel, *, robot_seed: int, 
                            {"source": "sim", "robot_seed": robot_seed, "window_s": init_s,
                             "alignment_rms_deg": np.degrees(np.nan_to_num(obs.alignment_rms_rad)).round(2).tolist()})
     if use_cache:
-        save_atomically(path, cal.save)
+        cal.save(path)
     return cal

@@ -38,6 +38,8 @@ def train_joint_model(data: JointDataset, *, holdout_sessions: list[int], hidden
     """Fit f by minimizing 1 - f(dB)^T a_hat (the paper's cosine loss); report on held-out sessions."""
     import torch
 
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise ValueError(f"training: expected at least 1 epoch, got {epochs!r} (an untrained model is no model)")
     train, held = data.split(holdout_sessions)
     if len(train) == 0 or len(held) == 0:
         raise ValueError(f"training: expected samples both in and out of the held-out sessions {holdout_sessions}, "

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tdcr.plants.files import output_dir, output_file
 from tdcr.plants.robot import RobotConfig
 
 
@@ -16,6 +17,7 @@ def run(*, n_modules: int = 8, gains=None, out_dir: str | Path | None = "runs/an
     from tdcr.ctrl.mpc import frame_period_s
     from tdcr.ctrl.pid import PIDGains
 
+    out = output_file(Path(output_dir(out_dir, "out")) / "analysis.png", "out") if out_dir is not None else None
     config = RobotConfig(n_modules=n_modules)
     gains = gains or PIDGains()
     height_map = identify_height_map(config, robot_seed=robot_seed)
@@ -23,10 +25,10 @@ def run(*, n_modules: int = 8, gains=None, out_dir: str | Path | None = "runs/an
     rows = analyze(height_map, gains, dead_time)
     result = {"n_modules": n_modules, "lag_s": height_map.lag_s, "dead_time_s": round(dead_time, 4),
               "gains": {"kp": gains.kp, "ki": gains.ki, "kd": gains.kd}, "operating_points": rows}
-    if out_dir is not None:
+    if out is not None:
         import control
 
-        from tdcr.experiments.plots import _pyplot
+        from tdcr.experiments.plots import _pyplot, save_figure
 
         plt = _pyplot()
         fig, (ax_mag, ax_ph, ax_step) = plt.subplots(3, 1, figsize=(8, 10), constrained_layout=True)
@@ -47,9 +49,5 @@ def run(*, n_modules: int = 8, gains=None, out_dir: str | Path | None = "runs/an
         ax_step.set(xlabel="time (s)", ylabel="h / h* (step of the target)", title="closed-loop step response")
         for ax in (ax_mag, ax_ph, ax_step):
             ax.legend(fontsize=8)
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out / "analysis.png", dpi=110)
-        plt.close(fig)
-        result["outputs"] = [str(out / "analysis.png")]
+        result["outputs"] = [str(save_figure(fig, out))]
     return result

@@ -1,4 +1,10 @@
-"""The ``tdcr`` command line: thin wrappers over the experiments' ``run`` functions."""
+"""The ``tdcr`` command line: thin wrappers over the experiments' ``run`` functions.
+
+Exit status: 0 done; 2 bad input (``tdcr <verb>: error: ...``, nothing done, or a file or path
+that cannot be used); 3 the physics diverged (what was recorded is kept); 4 a damaged recording
+(what survived its checks was used, and the damage is named); 130 interrupted (Ctrl-C: what was
+recorded is finished and kept).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,11 @@ import argparse
 import json
 import sys
 
+from tdcr.experiments.arguments import (arg_input_file, arg_int, arg_output_dir, arg_output_file, arg_real,
+                                        arg_seconds, arg_seed)
 from tdcr.plants.config_io import ConfigError
+
+EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_DAMAGED, EXIT_INTERRUPTED = 2, 3, 4, 130
 
 
 def _robot(args: argparse.Namespace):
@@ -31,8 +41,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from tdcr.experiments.replay import run
 
-    _print_summary(run(recording=args.recording, observer=args.observer, joint_model=args.joint_model,
-                       calibration=args.calibration), args.json)
+    summary = run(recording=args.recording, observer=args.observer, joint_model=args.joint_model,
+                  calibration=args.calibration)
+    _print_summary(summary, args.json)
+    if summary.get("warning"):
+        print(f"tdcr replay: warning: {summary['warning']}", file=sys.stderr)
+    if summary["corrupt"]:
+        print(f"tdcr replay: error: {args.recording} is corrupt ({'; '.join(summary['damage'])}); "
+              f"the figures above cover the {summary['records_read']} records that passed their checks", file=sys.stderr)
+        return EXIT_DAMAGED
+    if summary["truncated"]:
+        print(f"tdcr replay: warning: {args.recording} is truncated ({'; '.join(summary['damage'])}): "
+              "a killed run, read up to its last complete chunk", file=sys.stderr)
     return 0
 
 
@@ -71,7 +91,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from tdcr.ctrl.tuning import tune
 
     summary = tune(study=args.study, storage=args.storage, trials=args.trials, robots=args.robots,
-                   controller=args.controller, seed=args.seed, out_dir=args.out,
+                   controller=args.controller, seed=args.seed, out_dir=args.out, heartbeat_s=args.heartbeat_s, seconds=args.seconds,
                    progress=not args.json and sys.stderr.isatty())
     _print_summary(summary, args.json)
     return 0
@@ -128,78 +148,90 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(prog="tdcr", description="Closed-loop control of a magnetic-inertial sensing TDCR.")
     sub = p.add_subparsers(dest="verb", required=True)
+    seed, modules = arg_seed(), arg_int(1, 64)
+    robot = arg_input_file("a RobotConfig TOML file")
 
     s = sub.add_parser("simulate", help="run a scenario on the simulated robot; write a recording and a plot")
     s.add_argument("--scenario", choices=NAMES + DRIFT_NAMES, default="3d-curl")
-    s.add_argument("--seconds", type=float, default=20.0)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--out", default="runs/run.mcap", help="recording path (.mcap); the plot goes beside it (.png)")
-    s.add_argument("--robot", help="RobotConfig TOML file (defaults: the paper's robot)")
-    s.add_argument("--modules", type=int, help="override the number of sensing modules N")
+    s.add_argument("--seconds", type=arg_seconds(), default=20.0)
+    s.add_argument("--seed", type=seed, default=0)
+    s.add_argument("--out", type=arg_output_file(".mcap"), default="runs/run.mcap",
+                   help="recording path (.mcap); the plot goes beside it (.png)")
+    s.add_argument("--robot", type=robot, help="RobotConfig TOML file (defaults: the paper's robot)")
+    s.add_argument("--modules", type=modules, help="override the number of sensing modules N")
     s.add_argument("--no-plot", action="store_true")
     s.add_argument("--progress", action="store_true", help="show progress even when not on a terminal")
     s.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     s.set_defaults(func=_cmd_simulate)
 
     r = sub.add_parser("replay", help="replay a recording through an observer; score it when it has ground truth")
-    r.add_argument("recording")
+    r.add_argument("recording", type=arg_input_file("an MCAP recording"))
     r.add_argument("--observer", default="quaternion", choices=VARIANTS)
-    r.add_argument("--joint-model", help="joint model artifact (.npz) for the fused observer")
-    r.add_argument("--calibration", help="saved robot calibration (.npz, docs/calibration.md): W_i and A_i")
+    r.add_argument("--joint-model", type=arg_input_file("a joint model artifact (.npz)"),
+                   help="joint model artifact (.npz) for the fused observer")
+    r.add_argument("--calibration", type=arg_input_file("a calibration file (.npz)"),
+                   help="saved robot calibration (.npz, docs/calibration.md): W_i and A_i")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.set_defaults(func=_cmd_replay)
 
     t = sub.add_parser("train-joint-model", help="train the magnetic joint model on the simulated rig or a CSV")
-    t.add_argument("--out", default="models/joint_model.npz")
-    t.add_argument("--poses", type=int, default=15000)
-    t.add_argument("--sessions", type=int, default=5)
-    t.add_argument("--holdout", type=int, default=1, help="whole sessions held out for evaluation (the last ones)")
-    t.add_argument("--epochs", type=int, default=200)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--csv", help="train on real rig data instead (docs/joint-model.md)")
-    t.add_argument("--robot", help="RobotConfig TOML file (geometry and sensors of the simulated rig)")
+    t.add_argument("--out", type=arg_output_file(), default="models/joint_model.npz",
+                   help="the artifact, written at exactly this path (.npz by convention)")
+    t.add_argument("--poses", type=arg_int(100, 10_000_000), default=15000)
+    t.add_argument("--sessions", type=arg_int(2, 1000), default=5)
+    t.add_argument("--holdout", type=arg_int(1, 999), default=1, help="whole sessions held out for evaluation (the last ones)")
+    t.add_argument("--epochs", type=arg_int(1, 100_000), default=200)
+    t.add_argument("--seed", type=seed, default=0)
+    t.add_argument("--csv", type=arg_input_file("a rig CSV file"), help="train on real rig data instead (docs/joint-model.md)")
+    t.add_argument("--robot", type=robot, help="RobotConfig TOML file (geometry and sensors of the simulated rig)")
     t.add_argument("--json", action="store_true")
     t.set_defaults(func=_cmd_train_joint_model)
 
     e = sub.add_parser("evaluate", help="the paper's Table I in simulation: scenarios x trials x observer variants")
-    e.add_argument("--trials", type=int, default=5)
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--seconds", type=float, default=20.0, help="scored length of each trial")
-    e.add_argument("--init-seconds", type=float, default=45.0, help="initialization window before each trial")
-    e.add_argument("--poses", type=int, default=6000, help="training-rig poses for the joint model")
-    e.add_argument("--cyclic-seconds", type=float, default=500.0, help="cyclic drift recording (the paper: 500 s; 0 skips)")
-    e.add_argument("--hold-seconds", type=float, default=300.0, help="static hold drift recording (the paper: 1800 s; 0 skips)")
-    e.add_argument("--out", default="runs/evaluate", help="folder for table.json and table.md")
-    e.add_argument("--robot", help="RobotConfig TOML file")
+    e.add_argument("--trials", type=arg_int(1, 1000), default=5)
+    e.add_argument("--seed", type=seed, default=0)
+    e.add_argument("--seconds", type=arg_seconds(), default=20.0, help="scored length of each trial")
+    e.add_argument("--init-seconds", type=arg_seconds(lo=1.0), default=45.0, help="initialization window before each trial")
+    e.add_argument("--poses", type=arg_int(100, 10_000_000), default=6000, help="training-rig poses for the joint model")
+    e.add_argument("--cyclic-seconds", type=arg_seconds(allow_zero=True), default=500.0,
+                   help="cyclic drift recording (the paper: 500 s; 0 skips)")
+    e.add_argument("--hold-seconds", type=arg_seconds(allow_zero=True), default=300.0,
+                   help="static hold drift recording (the paper: 1800 s; 0 skips)")
+    e.add_argument("--out", type=arg_output_dir(), default="runs/evaluate", help="folder for table.json and table.md")
+    e.add_argument("--robot", type=robot, help="RobotConfig TOML file")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_evaluate)
 
     h = sub.add_parser("height-hold", help="the paper's closed-loop height hold: 40 mm, a 500 g load at 24 s")
     h.add_argument("--controller", default="pid", choices=("pid", "mpc"))
     h.add_argument("--plant", default="sim", choices=("sim",))
-    h.add_argument("--seconds", type=float, default=40.0, help="control time (at least 40 s)")
-    h.add_argument("--target-mm", type=float, default=40.0)
-    h.add_argument("--tendon", type=int, default=0, help="the tendon chosen before the trial")
-    h.add_argument("--seed", type=int, default=0)
-    h.add_argument("--out", default="runs/height-hold.mcap", help="recording; the figure goes beside it (.png)")
+    h.add_argument("--seconds", type=arg_seconds(lo=40.0), default=40.0, help="control time (at least 40 s)")
+    h.add_argument("--target-mm", type=arg_real(0.0, 200.0, lo_open=True, unit="mm"), default=40.0)
+    h.add_argument("--tendon", type=arg_int(0, 3), default=0, help="the tendon chosen before the trial")
+    h.add_argument("--seed", type=seed, default=0)
+    h.add_argument("--out", type=arg_output_file(".mcap"), default="runs/height-hold.mcap",
+                   help="recording; the figure goes beside it (.png)")
     h.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     h.set_defaults(func=_cmd_height_hold)
 
     a = sub.add_parser("analyze", help="the PID height loop linearized at the hanging and curled operating points")
-    a.add_argument("--modules", type=int, default=8)
-    a.add_argument("--out", default="runs/analyze", help="folder for analysis.png")
+    a.add_argument("--modules", type=modules, default=8)
+    a.add_argument("--out", type=arg_output_dir(), default="runs/analyze", help="folder for analysis.png")
     a.add_argument("--json", action="store_true")
     a.set_defaults(func=_cmd_analyze)
 
     t = sub.add_parser("tune", help="optuna study of PID gains (or MPC weights) on simulated robots, height-hold cost")
     t.add_argument("--study", default="height-hold-pid")
-    t.add_argument("--trials", type=int, default=20, help="trials this worker runs")
-    t.add_argument("--robots", type=int, default=2, help="simulated robots per trial (one process each)")
+    t.add_argument("--trials", type=arg_int(1, 100_000), default=20, help="trials this worker runs")
+    t.add_argument("--robots", type=arg_int(1, 256), default=2, help="simulated robots per trial (one process each)")
     t.add_argument("--controller", default="pid", choices=("pid", "mpc"))
     t.add_argument("--storage", help="database URL shared by workers (postgresql://user@host/db); "
                                      "default: a journal file in --out")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", default="runs/tune", help="folder of the local journal file")
+    t.add_argument("--seed", type=seed, default=0)
+    t.add_argument("--seconds", type=arg_seconds(lo=40.0), default=40.0, help="control time of each height hold")
+    t.add_argument("--heartbeat-s", type=arg_int(1, 3600), default=10,
+                   help="a running trial's heartbeat; one silent for 3 beats (a dead worker) is failed and retried")
+    t.add_argument("--out", type=arg_output_dir(), default="runs/tune", help="folder of the local study file (NAME.db)")
     t.add_argument("--json", action="store_true")
     t.set_defaults(func=_cmd_tune)
 
@@ -212,19 +244,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from tdcr.experiments.recording import RecordingDamaged
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, ValueError, FileNotFoundError) as err:
+    except KeyboardInterrupt as err:  # what was being recorded was finished on the way out
+        notes = "; ".join(getattr(err, "__notes__", []))
+        print(f"tdcr {args.verb}: interrupted" + (f"; {notes}" if notes else ""), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except RecordingDamaged as err:  # nothing in the file can be trusted
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
-        return 2
-    except NotImplementedError as err:
-        print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
-        return 2
+        return EXIT_DAMAGED
     except FloatingPointError as err:  # the physics diverged; what was recorded is kept and closed
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
-        return 3
+        return EXIT_DIVERGED
+    except (ConfigError, ValueError, NotImplementedError) as err:
+        print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as err:  # a file that cannot be read or written (a full disk, a path that became a directory)
+        where = f": {err.filename}" if getattr(err, "filename", None) else ""
+        print(f"tdcr {args.verb}: error: {err.strerror or err}{where}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

@@ -18,6 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.estimation.calibration import RobotCalibration
+from tdcr.plants.checks import check_int, check_seconds, check_seed
+from tdcr.plants.files import output_dir, output_file, write_text_atomically
+from tdcr.estimation.fused import FusedObserver
 from tdcr.estimation.sim_assets import sim_calibration
 from tdcr.estimation.joint_data import JointDataset
 from tdcr.estimation.observers import VARIANTS, make_observer
@@ -45,10 +48,14 @@ def markdown_table(result: dict, metric: str) -> str:
 
 
 def observe(variant: str, config: RobotConfig, model, calibration: RobotCalibration, records: list, init_s: float):
-    """The observer ``variant`` fed every record (its window ending with the lead-in); it and its estimates after
-    ``init_s``."""
+    """The observer ``variant`` fed every record (its window ending with the lead-in); its estimates and its
+    magnetic fixes (t_s, joint, u_m) after ``init_s``."""
     obs = make_observer(variant, config, joint_model=model, calibration=calibration, init_s=max(0.0, init_s - 1.0))
-    return obs, [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
+    fixes: list = []
+    if isinstance(obs, FusedObserver):  # every fix, however long the trial (obs.fixes keeps only the latest)
+        obs.on_fix = fixes.append
+    estimates = [e for r in records if (e := obs.update(r)) is not None and e.t_s >= init_s]
+    return estimates, [f for f in fixes if f[0] >= init_s]
 
 
 def drift_runs(config: RobotConfig, model, calibration: RobotCalibration, seed: int, init_s: float,
@@ -63,7 +70,7 @@ def drift_runs(config: RobotConfig, model, calibration: RobotCalibration, seed: 
         plant = sc.make_plant(config, 7000 + seed, robot_seed=seed)
         records = [r for frame in sc.frames(plant, init_s + seconds) for r in frame]
         for v in VARIANTS:
-            _, est = observe(v, config, model, calibration, records, init_s)
+            est, _ = observe(v, config, model, calibration, records, init_s)
             out[v][name] = round(drift_mm_per_50s(est), 2)
         if bar is not None:
             bar.update(1)
@@ -89,10 +96,18 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
 
     ``cyclic_s`` and ``hold_s``: lengths of the two drift recordings (the paper: 500 s and 30 min); 0 skips one.
     """
-    if trials < 1 or seconds <= 0:
-        raise ValueError(f"evaluate: expected trials >= 1 and seconds > 0, got {trials} and {seconds}")
-    if cyclic_s < 0 or hold_s < 0:
-        raise ValueError(f"evaluate: expected drift recording lengths >= 0 s, got {cyclic_s} and {hold_s}")
+    check_int(trials, "trials", 1, 1000)
+    check_seed(seed)
+    check_seconds(seconds)
+    check_seconds(init_s, "init_s", lo=1.0)
+    check_seconds(cyclic_s, "cyclic_s", allow_zero=True)
+    check_seconds(hold_s, "hold_s", allow_zero=True)
+    check_int(poses, "poses", 100, 10_000_000)
+    outputs = None
+    if out_dir is not None:  # every output checked before the work
+        out = output_dir(out_dir, "out")
+        outputs = {name: output_file(out / name, "out") for name in ("table.json", "table.md", "calibration.npz",
+                                                                     "figure.png")}
     config = config or RobotConfig()
     data = JointDataset.from_rig(collect(config, poses, 3, seed))
     model, report = train_joint_model(data, holdout_sessions=[2], epochs=60, seed=seed)
@@ -116,10 +131,10 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
                 records = [r for frame in sc.frames(plant, init_s + seconds) for r in frame]
                 truth = [r for r in records if isinstance(r, GroundTruth) and r.t_s >= init_s]
                 for v in VARIANTS:
-                    obs, est = observe(v, config, model, calibration, records, init_s)
+                    est, fixes = observe(v, config, model, calibration, records, init_s)
                     s = score(est, truth)
                     if v == "fused":
-                        fix_errors.append(fix_errors_deg([f for f in obs.fixes if f[0] >= init_s], truth,
+                        fix_errors.append(fix_errors_deg(fixes, truth,
                                                          align(est, truth)))
                     if k == 0:
                         figure_trials.setdefault(name, {})[v] = align(est, truth)
@@ -141,18 +156,16 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         "joint_model_holdout_median_deg": round(report.holdout_median_deg, 3),
         "trials": trials, "seconds": seconds, "init_s": init_s, "seed": seed, "cyclic_s": cyclic_s, "hold_s": hold_s,
     }
-    if out_dir is not None:
+    if outputs is not None:
         import json
 
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "table.json").write_text(json.dumps(result, indent=1))
-        calibration.save(out / "calibration.npz")
-        (out / "table.md").write_text("## Backbone RMSE (mm)\n\n" + markdown_table(result, "backbone_rmse_mm")
-                                      + "\n## Tip RMSE (mm)\n\n" + markdown_table(result, "tip_rmse_mm")
-                                      + "\n## Drift (mm / 50 s)\n\n" + drift_table(result))
+        write_text_atomically(outputs["table.json"], json.dumps(result, indent=1))
+        calibration.save(outputs["calibration.npz"])
+        write_text_atomically(outputs["table.md"], "## Backbone RMSE (mm)\n\n" + markdown_table(result, "backbone_rmse_mm")
+                              + "\n## Tip RMSE (mm)\n\n" + markdown_table(result, "tip_rmse_mm")
+                              + "\n## Drift (mm / 50 s)\n\n" + drift_table(result))
         from tdcr.experiments.plots import plot_evaluation
 
-        png = plot_evaluation(out / "figure.png", figure_trials)
-        result["outputs"] = [str(out / "table.json"), str(out / "table.md"), str(out / "calibration.npz"), str(png)]
+        plot_evaluation(outputs["figure.png"], figure_trials)
+        result["outputs"] = [str(p) for p in outputs.values()]
     return result

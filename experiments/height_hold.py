@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.experiments.recording import RecordingWriter
+from tdcr.plants.checks import check_seed
+from tdcr.experiments.recording import RecordingWriter, plot_path
+from tdcr.plants.files import output_file
 from tdcr.ctrl.protocol import HeightHoldProtocol, run_height_hold
 from tdcr.ctrl.step_response import height_hold_metrics
 from tdcr.plants.robot import RobotConfig
@@ -29,8 +31,10 @@ class TrialRejected(RuntimeError):
     """The robot did not start straight enough for a trial (the paper's rejection rule)."""
 
 
-def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float, gains=None, robot_seed: int = 0):
-    """The policy ``name`` for this robot (``gains``: PIDGains for the PID, a dict of HeightMPC weights for MPC)."""
+def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float, gains=None, robot_seed: int = 0,
+                    deadline: str = "count"):
+    """The policy ``name`` for this robot (``gains``: PIDGains for the PID, a dict of HeightMPC weights for MPC;
+    ``deadline``: the MPC's, "count" on the simulated plant, "wall" on a real one)."""
     if name not in CONTROLLERS:
         raise ValueError(f"height hold: expected a controller among {', '.join(CONTROLLERS)}, got {name!r}")
     if name == "pid":
@@ -39,7 +43,7 @@ def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float
         return HeightPID(gains, tendon=tendon, n_tendons=config.tendons.count, target_m=target_m)
     from tdcr.ctrl.mpc import HeightMPC
 
-    return HeightMPC(config, tendon=tendon, target_m=target_m, robot_seed=robot_seed, **(gains or {}))
+    return HeightMPC(config, tendon=tendon, target_m=target_m, robot_seed=robot_seed, deadline=deadline, **(gains or {}))
 
 
 def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, target_m: float = 0.040,
@@ -52,6 +56,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     """
     if plant != "sim":
         raise ValueError(f"height hold: expected plant 'sim', got {plant!r} (the hardware plant is not built yet)")
+    check_seed(seed)
+    check_seed(robot_seed, "robot_seed")
     protocol = HeightHoldProtocol(target_m=target_m, seconds=seconds, load_at_s=load_at_s, load_kg=load_kg,
                                   load_ramp_s=load_ramp_s)
     import gymnasium as gym
@@ -62,11 +68,13 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         env = TendonRobotEnv("height", n_modules=n_modules, target_height_m=target_m, robot_seed=robot_seed,
                              active_tendons=(tendon,))
     config = env.config
-    policy = make_controller(controller, config, tendon, target_m, gains, robot_seed=env.robot_seed)
-    out_path = Path(out) if out is not None else None
+    # the simulated plant waits for the policy: an MPC solve that overruns its budget is kept (and counted),
+    # so that a seeded run does not depend on the machine's load (docs/control.md)
+    policy = make_controller(controller, config, tendon, target_m, gains, robot_seed=env.robot_seed, deadline="count")
+    out_path = output_file(out, "out", suffix=".mcap") if out is not None else None
+    png = plot_path(out_path) if plot and out_path is not None else None
     writer = None
     if out_path is not None:
-        out_path.parent.mkdir(parents=True, exist_ok=True)
         writer = RecordingWriter(out_path, {"experiment": "height-hold", "controller": controller, "seed": seed,
                                             "robot_toml": config.to_toml(), "source": plant,
                                             "target_height_m": target_m, "load_at_s": load_at_s})
@@ -77,14 +85,20 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
 
         bar = tqdm(total=round(seconds, 1), unit="s", desc=f"height hold ({controller})", leave=False)
     envs = gym.vector.SyncVectorEnv([lambda: env], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    ended = "completed"
     try:
         (trace,) = run_height_hold(envs, [policy], protocol, seed=seed, tendon=tendon,
                                    progress=(lambda t: bar.update(round(t, 1) - bar.n)) if bar else None)
+    except BaseException as err:
+        ended = "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
+        if writer is not None:
+            err.add_note(f"the recording so far is in {writer.path}")
+        raise
     finally:
         if bar is not None:
             bar.close()
         if writer is not None:
-            writer.close()
+            writer.close(ended)
             env.record_sink = None
     if trace.rejected:
         raise TrialRejected(f"height hold: expected the initial height within {1e3 * protocol.reject_above_m:.0f} mm "
@@ -102,10 +116,10 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     outputs = []
     if out_path is not None:
         outputs.append(str(out_path))
-        if plot:
+        if png is not None:
             from tdcr.experiments.plots import plot_height_hold
 
-            outputs.append(str(plot_height_hold(out_path.with_suffix(".png"), trace.t_s, trace.h_est_m,
+            outputs.append(str(plot_height_hold(png, trace.t_s, trace.h_est_m,
                                                 trace.h_true_m, trace.v_rad_s, target_m, load_at_s,
                                                 title=f"height hold, {controller}")))
     result["outputs"] = outputs

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tdcr.plants.files import write_atomically
+
 
 def _pyplot():
     import matplotlib
@@ -14,6 +16,15 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """Write a figure as PNG at exactly ``path`` (atomically) and close it."""
+    plt = _pyplot()
+    try:
+        return write_atomically(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    finally:
+        plt.close(fig)
 
 
 def plot_run(path: str | Path, t_s: np.ndarray, tip_height_m: np.ndarray, tip_W: np.ndarray,
@@ -44,9 +55,7 @@ def plot_run(path: str | Path, t_s: np.ndarray, tip_height_m: np.ndarray, tip_W:
                title="tip path from above")
     fig.suptitle(title)
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_evaluation(path: str | Path, trials: dict) -> Path:
@@ -87,9 +96,7 @@ def plot_evaluation(path: str | Path, trials: dict) -> Path:
     ax[0, 0].legend(fontsize=7)
     ax[1, 0].legend(fontsize=7)
     path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_height_hold(path: str | Path, t_s: np.ndarray, h_est_m: np.ndarray, h_true_m: np.ndarray,
@@ -115,6 +122,4 @@ def plot_height_hold(path: str | Path, t_s: np.ndarray, h_est_m: np.ndarray, h_t
     ax_v.set(xlabel="time (s)", ylabel="spool velocity (rad/s)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -1,42 +1,63 @@
-"""Recordings: one MCAP file per run, written incrementally, read back losslessly.
+"""Recordings: one MCAP file per run, written incrementally under a temporary name, read back with every byte checked.
 
-Channels, schemas and metadata are documented in ``docs/recording.md``.
-Stamps are whole microseconds of the master clock, so seconds survive the
-round trip bit for bit. The writer writes each finished chunk straight to the
-file, so a run killed midway leaves a file that :func:`read_records` reads up
-to its last complete chunk.
+Channels, schemas, metadata and the integrity rules are documented in ``docs/recording.md``. In short:
+
+* Messages live in zstd chunks, each with the CRC-32 of its records; the data section and the summary
+  carry MCAP's own CRCs; the ``tdcr`` metadata record (the run's description, the robot TOML among it)
+  carries a ``crc32`` of its own; every message's ``sequence`` is its index in the file, so a lost
+  chunk shows as a gap; an end-of-run metadata record ``tdcr_end`` gives the count.
+* The writer writes ``<path>.partial`` (locked against a second writer), hands every finished chunk to
+  the operating system at once, and renames the file onto ``<path>`` when it closes. A run killed
+  midway leaves ``<path>.partial``, readable up to its last complete chunk.
+* The reader (:class:`RecordingReader`, streaming; :func:`read_recording`, all at once) returns only
+  records from chunks that pass their checks, decoded with this package's own message definitions
+  (a file whose definitions differ is refused). Damage is reported by kind and place: a *truncated*
+  tail (a killed run) or a *corrupt* place (a bad chunk, a broken frame, lost records), after which
+  it recovers the chunks that pass their checks through the chunk index or a forward scan.
+
+Stamps are whole microseconds of the master clock, so seconds survive the round trip bit for bit.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
-from mcap.stream_reader import StreamReader
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap_ros2.decoder import DecoderFactory
-from mcap_ros2.writer import Writer
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 
+from tdcr.experiments.mcap_scan import BadRecord, ChannelRecord, Damage, McapWalk, MessageRecord, SchemaRecord
 from tdcr.experiments.ros2_schemas import msgdef
-from tdcr.plants.files import require_file
+from tdcr.plants.files import output_file, require_file
 from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
 
-FORMAT_VERSION = "1"
+FORMAT_VERSION = "2"
+META_NAME = "tdcr"
+END_NAME = "tdcr_end"
 TOPICS = {
     AttitudeFrame: ("/tdcr/attitude", "tdcr_msgs/AttitudeFrame"),
     MagRound: ("/tdcr/mag_round", "tdcr_msgs/MagRound"),
     SpoolState: ("/tdcr/spools", "tdcr_msgs/SpoolState"),
     GroundTruth: ("/tdcr/truth", "tdcr_msgs/GroundTruth"),
 }
+_BY_TOPIC = {topic: (cls, name) for cls, (topic, name) in TOPICS.items()}
 _ZERO9 = [0.0] * 9
-_UNKNOWN9 = [-1.0] + [0.0] * 8  # ROS convention: covariance[0] = -1 means "not provided"
+#: what a message on a channel that no (surviving) channel record defines decodes to
+_UNKNOWN_CHANNEL = object()
 
 
 class RecordingError(ValueError):
-    """A file that is not a readable tdcr recording."""
+    """A file that is not a readable tdcr recording, or a recording that cannot be trusted."""
+
+
+class RecordingDamaged(RecordingError):
+    """A recording whose damage leaves nothing to trust: its metadata record is damaged or unreachable."""
 
 
 def _micros(t_s: float) -> int:
@@ -101,72 +122,136 @@ def _xyz(v: Any) -> list[float]:
 
 
 def _board(frame_id: str) -> int:
-    if not frame_id.startswith("board_"):
+    if not frame_id.startswith("board_") or not frame_id[len("board_"):].isdigit():
         raise RecordingError(f"recording: expected a frame_id 'board_<b>', got {frame_id!r}")
     return int(frame_id[len("board_"):])
 
 
-def decode(schema_name: str, msg: Any) -> Record:
-    """The record of one decoded ROS 2 message (inverse of :func:`encode`)."""
-    if schema_name.endswith("AttitudeFrame"):
+def decode(cls: type, msg: Any) -> Record:
+    """The record of class ``cls`` of one decoded ROS 2 message (inverse of :func:`encode`)."""
+    if cls is AttitudeFrame:
         return AttitudeFrame(
             _seconds(msg.header.stamp),
             np.array([_seconds(m.header.stamp) for m in msg.imu]),
-            np.array([[m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w] for m in msg.imu]),
+            np.array([[m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w] for m in msg.imu]).reshape(-1, 4),
             np.array([_xyz(m.linear_acceleration) for m in msg.imu]).reshape(-1, 3),
             np.array([_xyz(m.angular_velocity) for m in msg.imu]).reshape(-1, 3),
             np.array([_xyz(m.magnetic_field) for m in msg.mag]).reshape(-1, 3),
         )
-    if schema_name.endswith("MagRound"):
+    if cls is MagRound:
         return MagRound(_seconds(msg.header.stamp), int(msg.coil),
                         np.array([_board(m.header.frame_id) for m in msg.mag], dtype=np.int64),
                         np.array([_xyz(m.magnetic_field) for m in msg.mag]).reshape(-1, 3))
-    if schema_name.endswith("SpoolState"):
+    if cls is SpoolState:
         st = msg.state
-        current = getattr(msg, "present_current", None)
+        current = msg.present_current
         return SpoolState(_seconds(st.header.stamp), np.array(st.position, dtype=float), np.array(st.velocity, dtype=float),
                           np.array(msg.goal_velocity, dtype=float), np.array(msg.torque_enabled, dtype=bool),
-                          np.array(current, dtype=float) if current is not None and len(current) else None)
-    if schema_name.endswith("GroundTruth"):
+                          np.array(current, dtype=float) if len(current) else None)
+    if cls is GroundTruth:
         poses = msg.bodies.poses
         return GroundTruth(_seconds(msg.bodies.header.stamp), np.array([_xyz(p.position) for p in poses]).reshape(-1, 3),
                            np.array([[p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w] for p in poses]).reshape(-1, 4),
                            np.array(msg.tendon_tension, dtype=float))
-    raise RecordingError(f"recording: unknown schema {schema_name!r}")
+    raise TypeError(f"recording: expected a record class, got {cls!r}")  # pragma: no cover
 
 
+# --- metadata ---------------------------------------------------------------------------------------
+def metadata_crc(values: dict[str, str]) -> str:
+    """The ``crc32`` of a metadata record: CRC-32 (zlib) of the UTF-8 JSON text of every other key's
+    stored value, keys sorted, no spaces (``json.dumps(values, sort_keys=True, separators=(",", ":"))``),
+    as 8 lowercase hex digits."""
+    text = json.dumps({k: v for k, v in values.items() if k != "crc32"}, sort_keys=True, separators=(",", ":"))
+    return f"{zlib.crc32(text.encode()):08x}"
+
+
+def _sealed(meta: dict) -> dict[str, str]:
+    """A metadata record's values (each a JSON text) with their ``crc32``."""
+    values = {k: json.dumps(v) for k, v in meta.items()}
+    return {**values, "crc32": metadata_crc(values)}
+
+
+def _opened(values: dict[str, str], where: str) -> dict:
+    """The JSON values of a sealed metadata record, checked (RecordingError if its checksum or JSON fails)."""
+    if "crc32" not in values:
+        raise RecordingError(f"recording: {where} has no crc32 (format 2 seals its metadata, docs/recording.md)")
+    if values["crc32"] != metadata_crc(values):
+        raise RecordingDamaged(f"recording: {where} fails its checksum (stored crc32 {values['crc32'][:16]!r}, computed "
+                             f"{metadata_crc(values)!r}): the run's description cannot be trusted")
+    try:
+        return {k: json.loads(v) for k, v in values.items() if k != "crc32"}
+    except json.JSONDecodeError as err:
+        raise RecordingError(f"recording: {where}: expected JSON values, got {err}") from None
+
+
+def partial_path(path: Path) -> Path:
+    """Where a recording is written until it is closed: ``<path>.partial``."""
+    return path.with_name(path.name + ".partial")
+
+
+def plot_path(recording: Path) -> Path:
+    """The figure beside a recording: ``run.mcap`` -> ``run.png`` (never the recording itself)."""
+    png = recording.with_suffix(".png")
+    if png == recording:
+        raise ValueError(f"out: expected a recording path that its figure cannot overwrite (.mcap), got {recording}")
+    return output_file(png, "plot")
+
+
+# --- writing ----------------------------------------------------------------------------------------
 class RecordingWriter:
     """Append records to an MCAP file; use as a context manager.
 
+    Writes ``<path>.partial``, held with an exclusive lock (a second writer to the same path is
+    refused), and renames it onto ``path`` when closed. Closing after an exception still finishes the
+    file and records why the run ended (``tdcr_end``: "completed", "interrupted" or the error).
+
     Parameters
     ----------
-    path : output file
+    path : output file (.mcap)
     metadata : JSON-serializable run description (robot config, scenario, seed, ...)
     chunk_size : bytes per chunk; each finished chunk reaches the file at once
     """
 
     def __init__(self, path: str | Path, metadata: dict | None = None, *, chunk_size: int = 256 * 1024) -> None:
-        self.path = Path(path)
-        self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size)
-        self._schemas = {}
+        self.path = output_file(path, "recording")
+        self.partial = partial_path(self.path)
+        fd = os.open(self.partial, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise RecordingError(f"recording: expected {self.path} free to write, got another writer holding "
+                                 f"{self.partial}") from None
+        os.ftruncate(fd, 0)
+        self._file = os.fdopen(fd, "wb")
+        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                                enable_crcs=True, enable_data_crcs=True)
+        self._mcap.start(profile="ros2", library="tdcr-loop")
+        from mcap_ros2._dynamic import serialize_dynamic
+
+        self._channels: dict[type, tuple[int, Any]] = {}
         for cls, (topic, name) in TOPICS.items():
             datatype, text = msgdef(name)
-            self._schemas[cls] = (topic, self._writer.register_msgdef(datatype, text))
-        meta = {"format_version": FORMAT_VERSION, **(metadata or {})}
-        self._writer._writer.add_metadata("tdcr", {k: json.dumps(v) for k, v in meta.items()})
+            schema_id = self._mcap.register_schema(datatype, "ros2msg", text.encode())
+            channel_id = self._mcap.register_channel(topic, "cdr", schema_id)
+            self._channels[cls] = (channel_id, serialize_dynamic(datatype, text)[datatype])
+        self._mcap.add_metadata(META_NAME, _sealed({"format_version": FORMAT_VERSION, **(metadata or {})}))
         self.count = 0
+        self.last_t_s: float | None = None
         self._file.flush()
         self._flushed = self._file.tell()
+        self.closed = False
 
     def write(self, record: Record) -> None:
         try:
-            topic, schema = self._schemas[type(record)]
+            channel_id, encoder = self._channels[type(record)]
         except KeyError:
             raise TypeError(f"recording: expected a measurement record, got {type(record).__name__}") from None
         ns = _micros(record.t_s) * 1000
-        self._writer.write_message(topic, schema, encode(record), log_time=ns, publish_time=ns, sequence=self.count)
+        self._mcap.add_message(channel_id, log_time=ns, data=encoder(encode(record)), publish_time=ns,
+                               sequence=self.count)
         self.count += 1
+        self.last_t_s = record.t_s
         pos = self._file.tell()
         if pos != self._flushed:  # a chunk was finished: hand it to the OS now
             self._file.flush()
@@ -176,13 +261,254 @@ class RecordingWriter:
         for r in records:
             self.write(r)
 
-    def close(self) -> None:
-        if self._file.closed:
-            return
-        self._writer.finish()
-        self._file.close()
+    def close(self, ended: str = "completed") -> Path:
+        """Finish the file (with its end-of-run record), fsync it and rename it onto ``path``."""
+        if self.closed:
+            return self.path
+        self.closed = True
+        try:
+            self._mcap.add_metadata(END_NAME, _sealed({"records": self.count, "last_t_s": self.last_t_s,
+                                                       "ended": ended}))
+            self._mcap.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            os.replace(self.partial, self.path)
+        finally:
+            self._file.close()  # releases the lock
+        return self.path
 
     def __enter__(self) -> "RecordingWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        elif issubclass(exc_type, KeyboardInterrupt):
+            self.close("interrupted")
+        elif issubclass(exc_type, OSError):  # the disk is full or gone: keep what reached the partial file
+            self.closed = True
+            try:
+                self._file.close()
+            except OSError:
+                pass
+        else:
+            self.close(f"error: {exc_type.__name__}: {exc}")
+
+
+# --- reading ----------------------------------------------------------------------------------------
+@dataclass
+class ReadReport:
+    """What a read found besides the records: damage by place, lost record ranges, how the run ended."""
+
+    path: str
+    finished: bool = False            # the file ends with a valid MCAP footer
+    damage: list[Damage] = field(default_factory=list)
+    lost: list[tuple[int, int]] = field(default_factory=list)   # [first, last] sequence numbers not returned
+    records: int = 0                  # records returned
+    expected_records: int | None = None   # from the end-of-run record
+    ended: str | None = None          # "completed", "interrupted", "error: ..." (None: no end record read)
+    ignored_topics: set[str] = field(default_factory=set)
+
+    @property
+    def corrupt(self) -> bool:
+        return any(d.kind == "corrupt" for d in self.damage)
+
+    @property
+    def truncated(self) -> bool:
+        return any(d.kind == "truncated" for d in self.damage)
+
+    @property
+    def complete(self) -> bool:
+        """Every record the run wrote was read and checked."""
+        return self.finished and not self.damage and self.ended is not None
+
+    def describe(self) -> str:
+        """One line: how the file stands and where it is damaged."""
+        if self.complete:
+            return f"{self.path}: complete, {self.records} records, run {self.ended}"
+        parts = [str(d) for d in self.damage]
+        if self.lost:
+            n = sum(b - a + 1 for a, b in self.lost)
+            parts.append(f"{n} records lost (" + ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in self.lost[:5])
+                         + (", ..." if len(self.lost) > 5 else "") + ")")
+        state = "corrupt" if self.corrupt else "truncated" if self.truncated else "incomplete"
+        return f"{self.path}: {state}, {self.records} records read; " + "; ".join(parts)
+
+    def as_dict(self) -> dict:
+        return {"complete": self.complete, "corrupt": self.corrupt, "truncated": self.truncated,
+                "records_read": self.records, "records_expected": self.expected_records, "ended": self.ended,
+                "damage": [str(d) for d in self.damage],
+                "records_lost": sum(b - a + 1 for a, b in self.lost)}
+
+
+class RecordingReader:
+    """Stream the records of a recording, checking everything (see the module docstring).
+
+    Opening reads and checks the run's metadata (``metadata``); iterating yields records in file order;
+    ``report`` (a :class:`ReadReport`) is complete once iteration ends. Use as a context manager.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        try:
+            self.path = require_file(path, "recording", "an MCAP file")
+        except FileNotFoundError as err:
+            raise RecordingError(str(err)) from None
+        self._f = open(self.path, "rb")
+        try:
+            self._open()
+        except BaseException:
+            self._f.close()
+            raise
+
+    def _open(self) -> None:
+        size = os.fstat(self._f.fileno()).st_size
+        try:
+            self._walk = McapWalk(self._f, size)
+        except BadRecord:
+            self._f.seek(0)
+            raise RecordingError(f"recording: expected an MCAP file, got {self.path} starting with "
+                                 f"{self._f.read(8)!r}") from None
+        self.report = ReadReport(str(self.path), finished=self._walk.finished)
+        self._items = self._walk.items()
+        self._schemas: dict[int, SchemaRecord] = dict(self._walk.summary.schemas) if self._walk.summary else {}
+        self._channels: dict[int, ChannelRecord] = dict(self._walk.summary.channels) if self._walk.summary else {}
+        self._decoders: dict[int, tuple[type, Any]] = {}
+        self._undefined: set[int] = set()
+        self.metadata: dict = {}
+        for item in self._items:
+            if item.kind == "metadata" and item.metadata.name == META_NAME:
+                self.metadata = _opened(item.metadata.values, f"the metadata record at byte {item.offset}")
+                break
+            if item.kind == "damage" and item.damage is self._walk.summary_damage:
+                self.report.damage.append(item.damage)
+                continue
+            if item.kind in ("damage", "chunk", "end"):
+                found = str(item.damage) if item.kind == "damage" else (
+                    f"a chunk at byte {item.offset}" if item.kind == "chunk" else "the end of the data")
+                raise (RecordingDamaged if item.kind == "damage" else RecordingError)(f"recording: {self.path}: expected the '{META_NAME}' metadata record before "
+                                     f"the first chunk (docs/recording.md), got {found}")
+        version = self.metadata.get("format_version")
+        if version != FORMAT_VERSION:
+            hint = " (format 1 files carry no checksum over their metadata; record them again)" if version == "1" else ""
+            raise RecordingError(f"recording: {self.path}: expected format_version {FORMAT_VERSION!r}, "
+                                 f"got {version!r}{hint}")
+
+    # --- schemas and channels ------------------------------------------------------------
+    def _learn(self, rec: SchemaRecord | ChannelRecord) -> None:
+        """A schema or channel record of a chunk (it replaces the summary's copy; decoders are rebuilt)."""
+        if isinstance(rec, SchemaRecord):
+            self._schemas[rec.id] = rec
+            self._decoders.clear()
+        else:
+            self._channels[rec.id] = rec
+            self._decoders.pop(rec.id, None)
+
+    def _decoder(self, channel_id: int) -> tuple[type, Any] | None:
+        """(record class, CDR decoder) of a channel of ours, None for another topic (skipped)."""
+        if channel_id in self._decoders:
+            return self._decoders[channel_id]
+        ch = self._channels.get(channel_id)
+        if ch is None:  # its channel record was in a damaged chunk (and no summary holds it)
+            return _UNKNOWN_CHANNEL
+        if ch.topic not in _BY_TOPIC:
+            self.report.ignored_topics.add(ch.topic)
+            self._decoders[channel_id] = None
+            return None
+        cls, name = _BY_TOPIC[ch.topic]
+        datatype, text = msgdef(name)
+        schema = self._schemas.get(ch.schema_id)
+        if schema is None:
+            raise RecordingError(f"recording: {self.path}: channel {ch.topic} names schema {ch.schema_id}, "
+                                 "which no schema record defines")
+        if ch.message_encoding != "cdr" or schema.encoding != "ros2msg":
+            raise RecordingError(f"recording: {self.path}: channel {ch.topic}: expected message encoding 'cdr' "
+                                 f"and schema encoding 'ros2msg', got {ch.message_encoding!r} and {schema.encoding!r}")
+        if schema.name != datatype:
+            raise RecordingError(f"recording: {self.path}: channel {ch.topic}: expected schema {datatype!r}, "
+                                 f"got {schema.name!r}")
+        if schema.data != text.encode():
+            raise RecordingError(f"recording: {self.path}: schema {datatype!r}: expected the definition of "
+                                 "docs/recording.md, got a different one (fields, types or order differ)")
+        from mcap_ros2._dynamic import generate_dynamic
+
+        self._decoders[channel_id] = (cls, generate_dynamic(datatype, text)[datatype])
+        return self._decoders[channel_id]
+
+    def _record(self, msg: MessageRecord) -> Record | None:
+        found = self._decoder(msg.channel_id)
+        if found is None or found is _UNKNOWN_CHANNEL:
+            return found
+        cls, decoder = found
+        try:
+            return decode(cls, decoder(msg.data))
+        except RecordingError:
+            raise
+        except Exception as err:  # a checked chunk whose message does not fit its definition: the writer's fault
+            raise RecordingError(f"recording: {self.path}: message {msg.sequence} on {TOPICS[cls][0]} does not "
+                                 f"decode with its definition ({type(err).__name__}: {err})") from None
+
+    # --- iteration -------------------------------------------------------------------------
+    def indexed(self) -> Iterator[tuple[int, Record]]:
+        """(sequence number, record) of every record that passed its checks, in file order."""
+        rep = self.report
+        expected = 0
+        damaged_since_last = bool(rep.damage)
+        for item in self._items:
+            if item.kind == "damage":
+                rep.damage.append(item.damage)
+                damaged_since_last = True
+            elif item.kind == "metadata" and item.metadata.name == END_NAME:
+                try:
+                    end = _opened(item.metadata.values, f"the end-of-run record at byte {item.offset}")
+                    rep.expected_records, rep.ended = int(end["records"]), str(end["ended"])
+                except (RecordingError, KeyError, TypeError, ValueError) as err:
+                    rep.damage.append(Damage(item.offset, "corrupt", f"end-of-run record: {err}"))
+            elif item.kind == "chunk":
+                for rec in item.records:
+                    if not isinstance(rec, MessageRecord):
+                        self._learn(rec)
+                        continue
+                    if rec.sequence < expected:
+                        rep.damage.append(Damage(item.offset, "corrupt", f"message {rec.sequence} repeats or comes "
+                                                 f"out of order (expected {expected} or later)"))
+                        continue
+                    if rec.sequence > expected:
+                        rep.lost.append((expected, rec.sequence - 1))
+                        if not damaged_since_last:
+                            rep.damage.append(Damage(item.offset, "corrupt", f"records {expected}-{rec.sequence - 1} "
+                                                     "are missing before this chunk"))
+                    damaged_since_last = False
+                    expected = rec.sequence + 1
+                    record = self._record(rec)
+                    if record is _UNKNOWN_CHANNEL:
+                        if rep.lost and rep.lost[-1][1] == rec.sequence - 1:
+                            rep.lost[-1] = (rep.lost[-1][0], rec.sequence)
+                        else:
+                            rep.lost.append((rec.sequence, rec.sequence))
+                        if rec.channel_id not in self._undefined:
+                            self._undefined.add(rec.channel_id)
+                            rep.damage.append(Damage(item.offset, "corrupt", f"messages on channel {rec.channel_id}, "
+                                                     "whose channel record was lost with a damaged chunk"))
+                    elif record is not None:
+                        rep.records += 1
+                        yield rec.sequence, record
+        if rep.expected_records is not None and expected < rep.expected_records:
+            rep.lost.append((expected, rep.expected_records - 1))
+            if not rep.damage:
+                rep.damage.append(Damage(self._walk.data_end, "corrupt", f"records {expected}-"
+                                         f"{rep.expected_records - 1} of {rep.expected_records} are missing"))
+        if rep.ended is None and not rep.damage:
+            kind = "corrupt" if rep.finished else "truncated"
+            rep.damage.append(Damage(self._walk.data_end, kind, "the file ends without its end-of-run record"
+                                     + ("" if rep.finished else " (a killed run)")))
+
+    def __iter__(self) -> Iterator[Record]:
+        return (r for _, r in self.indexed())
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> "RecordingReader":
         return self
 
     def __exit__(self, *exc) -> None:
@@ -191,67 +517,22 @@ class RecordingWriter:
 
 @dataclass
 class Recording:
-    """What :func:`read_recording` found: metadata, records in file order, and completeness."""
+    """What :func:`read_recording` found: metadata, records in file order, and the read report."""
 
     metadata: dict = field(default_factory=dict)
     records: list = field(default_factory=list)
-    complete: bool = True
+    report: ReadReport | None = None
+
+    @property
+    def complete(self) -> bool:
+        return self.report is not None and self.report.complete
 
     def of_type(self, cls: type) -> list:
         return [r for r in self.records if isinstance(r, cls)]
 
 
-def iter_records(path: str | Path, meta_out: dict | None = None, status: dict | None = None) -> Iterator[Record]:
-    """Records of a recording in file order, tolerating a truncated tail.
-
-    A file cut mid-chunk (a killed run) yields every record of its complete
-    chunks and sets ``status["complete"] = False``.
-    """
-    try:
-        path = require_file(path, "recording", "an MCAP file")
-    except FileNotFoundError as err:
-        raise RecordingError(str(err)) from None
-    factory = DecoderFactory()
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    decoders: dict[int, Any] = {}
-    complete = False
-    with open(path, "rb") as f:
-        head = f.read(8)
-        if head[:5] != b"\x89MCAP":
-            raise RecordingError(f"recording: expected an MCAP file, got {path} starting with {head!r}")
-        f.seek(0)
-        reader = StreamReader(f, validate_crcs=True)
-        it = iter(reader.records)
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
-                break
-            except Exception:  # truncated or corrupt tail: keep what was read
-                break
-            if isinstance(rec, Footer):
-                complete = True
-            elif isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Metadata) and meta_out is not None and rec.name == "tdcr":
-                meta_out.update({k: json.loads(v) for k, v in rec.metadata.items()})
-            elif isinstance(rec, Message):
-                ch = channels[rec.channel_id]
-                sch = schemas[ch.schema_id]
-                dec = decoders.get(sch.id)
-                if dec is None:
-                    dec = decoders[sch.id] = factory.decoder_for(ch.message_encoding, sch)
-                yield decode(sch.name, dec(rec.data))
-    if status is not None:
-        status["complete"] = complete
-
-
 def read_recording(path: str | Path) -> Recording:
-    """Read a whole recording (see :func:`iter_records`)."""
-    meta: dict = {}
-    status: dict = {}
-    records = list(iter_records(path, meta, status))
-    return Recording(meta, records, status.get("complete", True))
+    """Read a whole recording into memory (see :class:`RecordingReader`; ``report`` says what was found)."""
+    with RecordingReader(path) as reader:
+        records = list(reader)
+        return Recording(reader.metadata, records, reader.report)

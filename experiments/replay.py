@@ -1,44 +1,105 @@
-"""Replay a recording through an observer variant, with metrics when it has ground truth."""
+"""Replay a recording through an observer variant, with metrics when it has ground truth, in constant memory.
+
+The recording is streamed (one chunk at a time) through the observer. With ground truth in the file
+the scores take a second pass over the same stream (:class:`tdcr.experiments.metrics.StreamingScore`):
+the first fits the comparison frame, the second sums the errors in it. Nothing grows with the
+recording's length, so a 32-minute static hold replays like a 20 s trial.
+"""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import tomllib
+from pathlib import Path
+from typing import Iterator
 
 from tdcr.estimation.observers import make_observer
-from tdcr.experiments.metrics import score
-from tdcr.experiments.recording import read_recording
-from tdcr.plants.measurements import GroundTruth
+from tdcr.experiments.metrics import StreamingScore
+from tdcr.experiments.recording import RecordingError, RecordingReader
+from tdcr.plants.config_io import ConfigError
+from tdcr.plants.measurements import AttitudeFrame, GroundTruth
 from tdcr.plants.robot import RobotConfig
+
+
+def recording_config(metadata: dict, path: str | Path) -> RobotConfig:
+    """The robot a recording names in its ``robot_toml`` (checked as a whole; defaults if it names none)."""
+    toml = metadata.get("robot_toml")
+    if toml is None:
+        return RobotConfig()
+    if not isinstance(toml, str):
+        raise RecordingError(f"recording: {path}: expected robot_toml as TOML text, got {type(toml).__name__}")
+    try:
+        return RobotConfig.from_dict(tomllib.loads(toml))
+    except tomllib.TOMLDecodeError as err:
+        raise RecordingError(f"recording: {path}: expected valid TOML in robot_toml, got a syntax error: {err}") from None
+    except ConfigError as err:
+        raise RecordingError(f"recording: {path}: its robot_toml: {err}") from None
 
 
 def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str | Path | None = None,
         calibration: str | Path | None = None) -> dict:
     """Feed every record of ``recording`` to ``observer``; return a summary and, with truth, the scores.
 
-    ``joint_model`` is the artifact the ``fused`` variant needs; ``calibration`` a saved
-    robot calibration (W_i, A_i). Without one W_i is the identity and A_i is fitted in
-    the recording's first 45 s.
+    ``joint_model`` is the artifact the ``fused`` and ``magnetic`` variants need; ``calibration`` a
+    saved robot calibration (W_i, A_i). Without one W_i is the identity and A_i is fitted in the
+    recording's first 45 s. The summary carries the read report (``complete``, ``corrupt``,
+    ``truncated``, ``damage``, ``records_lost``, ``ended``); a damaged file is scored on what survived.
     """
-    rec = read_recording(recording)
-    toml = rec.metadata.get("robot_toml")
-    config = RobotConfig.from_dict(tomllib.loads(toml)) if toml else RobotConfig()
-    model = None
+    with RecordingReader(recording) as reader:
+        metadata = reader.metadata
+    config = recording_config(metadata, recording)
+    model = cal = None
     if joint_model is not None:
         from tdcr.estimation.joint_model import JointModel
 
         model = JointModel.load(joint_model)
-    cal = None
     if calibration is not None:
         from tdcr.estimation.calibration import RobotCalibration
 
         cal = RobotCalibration.load(calibration, config.n_boards)
-    obs = make_observer(observer, config, joint_model=model, calibration=cal)
-    estimates = [e for r in rec.records if (e := obs.update(r)) is not None]
-    truth = rec.of_type(GroundTruth)
-    out = {"recording": str(recording), "observer": observer, "complete": rec.complete,
-           "estimates": len(estimates), "n_modules": config.n_modules}
-    if truth and estimates:
-        out.update(score(estimates, truth).as_dict())
+    make_observer(observer, config, joint_model=model, calibration=cal)  # bad arguments fail before any reading
+    last: dict = {}
+
+    def stream() -> Iterator:
+        """One pass: the recording's truth and the observer's estimates, in file order."""
+        obs = make_observer(observer, config, joint_model=model, calibration=cal)
+        frames = estimates = 0
+        with RecordingReader(recording) as r:
+            for record in r:
+                if isinstance(record, GroundTruth):
+                    yield record
+                    continue
+                if isinstance(record, AttitudeFrame):
+                    if record.n_boards != config.n_boards:
+                        raise RecordingError(f"recording: {recording}: expected attitude frames of {config.n_boards} "
+                                             f"boards (its robot_toml), got one of {record.n_boards} at t = {record.t_s} s")
+                    frames += 1
+                e = obs.update(record)
+                if e is not None:
+                    estimates += 1
+                    yield e
+            last.update(report=r.report, observer=obs, frames=frames, estimates=estimates)
+
+    scorer = StreamingScore()
+    fit = scorer.fit_pass()
+    for item in stream():
+        fit.truth(item) if isinstance(item, GroundTruth) else fit.estimate(item)
+    if fit.truths and fit.estimates:
+        fit.finish()
+        errors = scorer.error_pass()
+        for item in stream():
+            errors.truth(item) if isinstance(item, GroundTruth) else errors.estimate(item)
+        errors.finish()
+    obs = last["observer"]
+    out = {"recording": str(recording), "observer": observer, **last["report"].as_dict(),
+           "attitude_frames": last["frames"], "estimates": last["estimates"], "n_modules": config.n_modules,
+           "robot": "its robot_toml" if "robot_toml" in metadata else "default (the recording names none)"}
+    if observer in ("fused", "magnetic"):
+        out["magnetic_fixes"] = obs.fix_count
+        out["initialization_window_done"] = obs.headings_found is not None or obs.fix_count > 0
+        if obs.fix_count == 0:
+            out["warning"] = (f"no magnetic fix was applied (the recording ends before the {obs.init_s:g} s "
+                              "initialization window, or holds no coil pulses): these estimates are the quaternion "
+                              "chain's")
+    if fit.truths and fit.estimates:
+        out.update(scorer.scores().as_dict())
     return out

@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from tdcr.experiments.recording import RecordingWriter
+from tdcr.plants.checks import check_seconds, check_seed
+from tdcr.experiments.recording import RecordingWriter, plot_path
+from tdcr.plants.files import output_file
 from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound, SpoolState
 from tdcr.plants.robot import RobotConfig
 from tdcr.plants.sim import scenarios
@@ -27,15 +29,14 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
 
     Returns the run summary (units in the key names).
     """
-    if not np.isfinite(seconds) or seconds <= 0:
-        raise ValueError(f"seconds: expected a positive duration, got {seconds!r}")
+    check_seconds(seconds)
+    check_seed(seed)
     config = config or RobotConfig()
     sc = scenarios.build(scenario, config, seed)
     plant = sc.make_plant(config, seed)
     L = config.pivot_spacing_m
-    out_path = Path(out) if out is not None else None
-    if out_path is not None:
-        out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path = output_file(out, "out", suffix=".mcap") if out is not None else None
+    png = plot_path(out_path) if plot and out_path is not None else None
     writer = RecordingWriter(out_path, {"scenario": scenario, "seed": seed, "seconds": seconds,
                                         "robot_toml": config.to_toml(), "source": "sim",
                                         "timestep_s": TIMESTEP_S}) if out_path else None
@@ -48,6 +49,7 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
         bar = tqdm(total=round(seconds, 1), unit="sim s", desc=f"simulate {scenario}", leave=False)
     wall0 = time.perf_counter()
     last_bar = 0.0
+    ended = "completed"
     try:
         for frame in sc.frames(plant, seconds):
             for r in frame:
@@ -72,11 +74,21 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
             if bar is not None and plant.time_s - last_bar >= 0.5:
                 bar.update(round(plant.time_s - last_bar, 1))
                 last_bar = plant.time_s
+    except KeyboardInterrupt as err:
+        ended = "interrupted"
+        if writer:
+            err.add_note(f"the recording so far ({plant.time_s:.1f} s) is in {writer.path}")
+        raise
+    except FloatingPointError as err:
+        ended = f"error: {err}"
+        if writer:
+            err.add_note(f"the recording up to the divergence is in {writer.path}")
+        raise
     finally:
         if bar is not None:
             bar.close()
         if writer:
-            writer.close()
+            writer.close(ended)
     wall = time.perf_counter() - wall0
     tip_xyz_a = np.array(tip_xyz)
     summary = {
@@ -95,9 +107,8 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
         "tendon_tension_max_N": round(float(np.max(tension)), 3),
         "recording": str(out_path) if out_path else None,
     }
-    if plot and out_path is not None:
+    if png is not None:
         from tdcr.experiments.plots import plot_run
-        png = out_path.with_suffix(".png")
         plot_run(png, np.array(times), np.array(tip_h), tip_xyz_a, np.array(tension), snapshots,
                  title=f"{scenario}, seed {seed}, N = {config.n_modules}")
         summary["plot"] = str(png)

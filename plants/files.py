@@ -1,17 +1,136 @@
-"""File checks shared by every loader, with the one error shape."""
+"""File checks and writes shared by every loader and writer, with the one error shape.
+
+Inputs: :func:`require_file` (an existing regular file). Outputs: :func:`output_file` and
+:func:`output_dir` check a target before any work is done, and :func:`write_atomically` writes a
+file under a temporary name and renames it into place, so that a reader never sees a torn file and
+a failed write leaves the previous file as it was.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import BinaryIO, Callable
+
+
+class OutputError(ValueError):
+    """An output path that cannot be written (named, with what was expected)."""
 
 
 def require_file(path: str | Path, what: str, kind: str) -> Path:
-    """``path`` as a Path if it exists, else FileNotFoundError('<what>: expected <kind>, but <path> does not exist')."""
+    """``path`` as a Path if it is an existing file, else FileNotFoundError('<what>: expected <kind>, ...')."""
+    if str(path) == "":
+        raise FileNotFoundError(f"{what}: expected {kind}, got an empty path")
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"{what}: expected {kind}, but {p} does not exist")
+    if p.is_dir():
+        raise FileNotFoundError(f"{what}: expected {kind}, got the directory {p}")
+    if not os.access(p, os.R_OK):
+        raise FileNotFoundError(f"{what}: expected {kind} that can be read, got {p} (permission denied)")
     return p
+
+
+def _writable_parent(p: Path, what: str) -> None:
+    """Create ``p``'s missing parents; refuse a parent that is a file or cannot be written."""
+    parent = p.parent
+    for ancestor in (parent, *parent.parents):
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise OutputError(f"{what}: expected a path in a directory, got {p} under the file {ancestor}")
+            break
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{what}: expected a directory that can be created for {p}, got {err.strerror}") from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"{what}: expected a writable directory for {p}, got {parent} (permission denied)")
+
+
+def output_file(path: str | Path, what: str, *, suffix: str | None = None) -> Path:
+    """``path`` checked as a file to write (its parents created): not empty, not a directory, not under a
+    file, in a writable directory, and ending in ``suffix`` when given."""
+    if path is None or str(path).strip() == "":
+        raise OutputError(f"{what}: expected a file path{f' ending in {suffix}' if suffix else ''}, got an empty path")
+    p = Path(path)
+    if suffix is not None and p.suffix != suffix:
+        raise OutputError(f"{what}: expected a path ending in {suffix}, got {p}")
+    if p.is_dir():
+        raise OutputError(f"{what}: expected a file path, got the directory {p}")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise OutputError(f"{what}: expected a file that can be overwritten, got {p} (permission denied)")
+    _writable_parent(p, what)
+    return p
+
+
+def output_dir(path: str | Path, what: str) -> Path:
+    """``path`` checked (and created) as a directory to write into: not empty, not an existing file."""
+    if path is None or str(path).strip() == "":
+        raise OutputError(f"{what}: expected a directory, got an empty path")
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"{what}: expected a directory, got the existing file {p}")
+    _writable_parent(p / "x", what)
+    return p
+
+
+def write_atomically(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
+    """Call ``write(f)`` on a temporary sibling of ``path`` (opened "wb"), fsync it, then rename it onto ``path``.
+
+    The file is written exactly at ``path`` (no suffix is added). On any error the temporary file is
+    removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_text_atomically(path: str | Path, text: str) -> Path:
+    """A text file written with :func:`write_atomically`."""
+    return write_atomically(path, lambda f: f.write(text.encode()))
+
+
+def read_npz_artifact(path: Path, what: str, kind: str, version: int, arrays: tuple[str, ...]):
+    """(metadata, {name: array}) of an .npz artifact whose JSON ``metadata`` names ``kind`` and ``version``.
+
+    Files written before artifacts carried a kind are accepted when they hold the expected arrays.
+    Anything else (not an .npz, another kind, another version, missing arrays) is a ValueError naming
+    what was expected and what came.
+    """
+    import json
+    import zipfile
+
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as err:
+        raise ValueError(f"{what}: expected an .npz file, got {path} ({err})") from None
+    try:
+        meta = json.loads(str(data.pop("metadata")))
+    except (KeyError, ValueError):
+        raise ValueError(f"{what}: expected a JSON metadata array in {path}, got none or unreadable") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{what}: expected a JSON object as metadata in {path}, got {type(meta).__name__}")
+    found_kind = meta.get("kind", kind)
+    if found_kind != kind:
+        raise ValueError(f"{what}: expected a file of kind {kind!r}, got {found_kind!r} in {path}")
+    if meta.get("format_version") != version:
+        raise ValueError(f"{what}: expected format version {version}, got {meta.get('format_version')!r} in {path}")
+    missing = [a for a in arrays if a not in data]
+    if missing:
+        raise ValueError(f"{what}: expected arrays {', '.join(arrays)} in {path}, missing {', '.join(missing)}")
+    return meta, data
 
 
 def cache_dir() -> Path:
@@ -28,10 +147,3 @@ def cached_file(kind: str, *key: object, suffix: str = ".npz") -> Path:
 
     digest = hashlib.sha256(repr(key).encode()).hexdigest()[:16]
     return cache_dir() / f"{kind}_{digest}{suffix}"
-
-
-def save_atomically(path: Path, save) -> None:
-    """Call ``save(tmp)`` for a temporary sibling of ``path``, then move it into place (no torn cache files)."""
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    save(tmp)
-    os.replace(tmp, path)

@@ -20,6 +20,8 @@ from pathlib import Path
 from tdcr.plants.config_io import ConfigError, bounds, dump_toml, from_mapping, load_toml, to_mapping, validate_fields
 
 DEG = math.pi / 180.0
+#: the magnetometer's full scale (LIS3MDL at +-4 gauss): a reading at or past it is saturated
+MAG_FULL_SCALE_T = 400e-6
 
 
 @dataclass(frozen=True)
@@ -209,15 +211,73 @@ class RobotConfig:
         for section in ("tendons", "spool", "coil", "sensors", "bus", "realism"):
             validate_fields(getattr(self, section), f"{section}.")
         validate_fields(self)
+        self._check_geometry()
+        self._check_schedule()
+        self._check_limits()
+
+    def _check_geometry(self) -> None:
+        """Parts that must fit together: the pivot chain, the disks, the neck, the holes, the coil, the chip."""
+        disk_r = self.disk_diameter_m / 2
         if self.pivot_radius_m >= self.pivot_spacing_m:
             raise _invalid("pivot_radius_m", f"less than the pivot spacing {self.pivot_spacing_m}", self.pivot_radius_m)
-        if self.tendons.routing_radius_m >= self.disk_diameter_m / 2:
-            raise _invalid("tendons.routing_radius_m", f"inside the disk radius {self.disk_diameter_m / 2}", self.tendons.routing_radius_m)
-        if self.coil.outer_radius_m * (1 + sum(abs(a) for a in self.coil.alpha)) > self.disk_diameter_m / 2:
+        if self.joint_height_m >= self.pivot_spacing_m:
+            raise _invalid("joint_height_m", f"less than the pivot spacing {self.pivot_spacing_m:.4g} m (pivot_radius_m + "
+                           "electronics_offset_m + pivot_to_next_m), so that neighbouring joints do not overlap",
+                           self.joint_height_m)
+        if self.disk_thickness_m >= self.joint_height_m / 2:
+            raise _invalid("disk_thickness_m", f"less than half the joint height ({self.joint_height_m / 2:.4g} m)",
+                           self.disk_thickness_m)
+        if self.neck_diameter_m >= self.disk_diameter_m:
+            raise _invalid("neck_diameter_m", f"less than disk_diameter_m ({self.disk_diameter_m})", self.neck_diameter_m)
+        if self.tendons.routing_radius_m >= disk_r:
+            raise _invalid("tendons.routing_radius_m", f"inside the disk radius {disk_r}", self.tendons.routing_radius_m)
+        if self.tendons.routing_radius_m <= self.neck_diameter_m / 2:
+            raise _invalid("tendons.routing_radius_m", f"outside the neck (neck_diameter_m / 2 = {self.neck_diameter_m / 2})",
+                           self.tendons.routing_radius_m)
+        if self.coil.outer_radius_m * (1 + sum(abs(a) for a in self.coil.alpha)) > disk_r:
             raise _invalid("coil.outer_radius_m", "a trace that fits on the disk", self.coil.outer_radius_m)
         inner = self.coil.outer_radius_m - self.coil.pitch_m * (self.coil.turns_per_layer - 1)
         if inner <= 0:
             raise _invalid("coil.turns_per_layer", "turns that fit inside the outer radius at this pitch", self.coil.turns_per_layer)
+        if math.hypot(*self.mag_chip_offset_m[:2]) >= disk_r:
+            raise _invalid("mag_chip_offset_m", f"a magnetometer on the board (within the disk radius {disk_r} m)",
+                           self.mag_chip_offset_m)
+
+    def _check_schedule(self) -> None:
+        """A bus schedule that advances: bursts end before the next pair period, each holds a magnetometer round,
+        and the clock resolves every duration."""
+        bus = self.bus
+        if bus.coil_on_s >= bus.pair_period_s:
+            raise _invalid("bus.coil_on_s", f"less than bus.pair_period_s ({bus.pair_period_s} s), or the master never "
+                           "leaves the coil burst to read an attitude", bus.coil_on_s)
+        round_s = bus.mag_block_s * (self.n_boards - 1)
+        if self.n_boards > 1 and round_s > bus.coil_on_s:
+            raise _invalid("bus.coil_on_s", f"at least one magnetometer round (bus.mag_block_s x {self.n_boards - 1} "
+                           f"receivers = {round_s:.4g} s)", bus.coil_on_s)
+        for name in ("block_s", "mag_block_s", "coil_on_s"):
+            if bus.clock_resolution_s > getattr(bus, name):
+                raise _invalid("bus.clock_resolution_s", f"no coarser than bus.{name} ({getattr(bus, name)} s)",
+                               bus.clock_resolution_s)
+        if self.sensors.mag_integration_s > 1.0 / self.sensors.mag_rate_hz:
+            raise _invalid("sensors.mag_integration_s", f"at most one conversion period (1 / sensors.mag_rate_hz = "
+                           f"{1.0 / self.sensors.mag_rate_hz:.4g} s)", self.sensors.mag_integration_s)
+
+    def _check_limits(self) -> None:
+        """Limits that must be ordered: register resolutions below the limits, fields below full scale."""
+        sp = self.spool
+        unit_rad_s = sp.velocity_unit_rev_per_min * 2 * math.pi / 60
+        if unit_rad_s > sp.velocity_limit_rad_s:
+            raise _invalid("spool.velocity_limit_rad_s", f"at least one velocity register unit "
+                           f"(spool.velocity_unit_rev_per_min = {unit_rad_s:.4g} rad/s)", sp.velocity_limit_rad_s)
+        stall_A = sp.stall_tension_N * sp.radius_m / sp.torque_constant_Nm_per_A
+        if sp.current_unit_A > stall_A:
+            raise _invalid("spool.current_unit_A", f"finer than the stall current ({stall_A:.4g} A from "
+                           "spool.stall_tension_N, radius_m and torque_constant_Nm_per_A)", sp.current_unit_A)
+        peak_T = self.sensors.earth_field_T + self.coil.neighbour_field_T + 3 * self.sensors.hard_iron_T
+        if peak_T >= MAG_FULL_SCALE_T:
+            raise _invalid("coil.neighbour_field_T", f"a pulse the magnetometer can read: sensors.earth_field_T + "
+                           f"coil.neighbour_field_T + 3 sensors.hard_iron_T below its {MAG_FULL_SCALE_T * 1e6:.0f} uT "
+                           "full scale", self.coil.neighbour_field_T)
 
     # --- derived geometry ------------------------------------------------
     @property

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tdcr.plants.files import cache_dir, save_atomically
+from tdcr.plants.files import cache_dir, write_atomically
 from tdcr.plants.robot import CoilConfig, RobotConfig
 
 MU0 = 4e-7 * np.pi
@@ -158,7 +158,7 @@ class FastCoilField:
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         table = reference_field_C(grid, self.coil).reshape(*self.shape, 3)
         if path is not None:
-            save_atomically(path, lambda tmp: np.save(tmp, table))
+            write_atomically(path, lambda f: np.save(f, table))
         return table
 
     def inside(self, points_C: np.ndarray) -> np.ndarray:

@@ -1,5 +1,8 @@
 """Compiled (numba) kernels for the sensor models' per-sweep arithmetic.
 
+The compiled code is cached beside this module (``__pycache__``, ``cache=True``), keyed by this
+file and holding the module's import name (``tdcr....``): a change of either recompiles it.
+
 The simulation evaluates a few hundred tiny sensor computations per simulated
 second; in numpy each costs a few dozen array calls of overhead. These
 kernels do the same arithmetic in one loop each. Their definitions, and the

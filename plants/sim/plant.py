@@ -418,9 +418,11 @@ class SimPlant:
     def next_frame(self) -> list[Record]:
         """Records up to and including the next AttitudeFrame (one control step)."""
         events = []
-        while True:
+        while len(events) < schedule.MAX_EVENTS_PER_FRAME:
             ev = self._next_event
             self._next_event = next(self._events)
             events.append(ev)
             if isinstance(ev, schedule.BlockRead) and ev.last_in_sweep:
                 return self._run(events, ev.tick)
+        raise schedule.ScheduleError(f"simulation: the bus schedule ran {len(events)} events without an attitude "
+                                     f"frame (from t = {events[0].tick * self.timing.tick_s:.6f} s): it cannot advance")

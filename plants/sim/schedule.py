@@ -20,6 +20,15 @@ from typing import Iterator
 from tdcr.plants.robot import BusConfig
 
 
+class ScheduleError(ValueError):
+    """A bus schedule that cannot advance to the next attitude frame."""
+
+
+#: the most bus events between two attitude frames before a schedule counts as stuck (a burst holds
+#: coil_on / round rounds, a sweep n_boards blocks: a few hundred at most)
+MAX_EVENTS_PER_FRAME = 100_000
+
+
 @dataclass(frozen=True)
 class BlockRead:
     """A board's 96-byte attitude block finished at ``tick``."""
@@ -80,6 +89,10 @@ def events(bus: BusConfig, n_boards: int) -> Iterator[Event]:
     """
     tm = Timing.from_bus(bus, n_boards)
     n_coils = n_boards - 1
+    if n_coils > 0 and tm.coil_on >= tm.pair:
+        raise ScheduleError(f"bus schedule: expected coil_on_s ({bus.coil_on_s} s) shorter than pair_period_s "
+                            f"({bus.pair_period_s} s) in clock ticks of {bus.clock_resolution_s} s, got "
+                            f"{tm.coil_on} >= {tm.pair} ticks: the master would never leave the burst")
     t = 0
     next_pair = 0
     coil = 0

@@ -54,7 +54,9 @@ def test_rewards_are_pure_functions_of_achieved_and_desired():
     np.testing.assert_allclose(target[:, 1], 0.0, atol=1e-15)
 
 
-def test_over_tension_terminates_with_its_reason():
+def test_over_tension_terminates_with_its_reason_stops_the_spools_and_needs_a_reset():
+    from gymnasium.error import ResetNeeded
+
     env = TendonRobotEnv("height", n_modules=4, active_tendons=(0,), max_tension_N=1.0, observer="quaternion")
     env.reset(seed=0)
     for _ in range(200):
@@ -62,6 +64,35 @@ def test_over_tension_terminates_with_its_reason():
         if terminated:
             break
     assert terminated and "tension" in info["terminated_because"]
+    assert np.all(env.plant.spools.goal_velocity_rad_s == 0.0)   # commanded to zero at termination
+    with pytest.raises(ResetNeeded, match="expected reset"):
+        env.step(np.array([3.0, 0, 0, 0], dtype=np.float32))
+    assert np.all(env.plant.spools.goal_velocity_rad_s == 0.0)   # and the refused step sent nothing
+    env.reset(seed=1)
+    env.step(np.array([1.0, 0, 0, 0], dtype=np.float32))
+    assert env.plant.spools.goal_velocity_rad_s[0] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"max_tension_N": float("nan")}, "max_tension_N: expected a finite number"),
+    ({"max_tension_N": -1.0}, "max_tension_N: expected a finite number"),
+    ({"target_height_m": float("nan")}, "target_height_m: expected a finite number"),
+    ({"target_height_m": -0.01}, "target_height_m: expected a finite number"),
+    ({"settle_s": -1.0}, "settle_s: expected a finite number"),
+    ({"settle_s": float("nan")}, "settle_s: expected a finite number"),
+    ({"limit_hold_s": float("inf")}, "limit_hold_s: expected a finite number"),
+    ({"robot_seed": -1}, "robot_seed: expected an integer seed"),
+])
+def test_numbers_that_would_switch_a_check_off_or_leave_the_space_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        TendonRobotEnv("height", n_modules=2, observer="quaternion", **kwargs)
+
+
+def test_a_reset_target_outside_the_space_is_refused():
+    env = TendonRobotEnv("height", n_modules=2, observer="quaternion")
+    for bad in (float("nan"), -0.01, 1.0):
+        with pytest.raises(ValueError, match="target_height_m: expected a finite number"):
+            env.reset(seed=0, options={"target_height_m": bad})
 
 
 def test_bad_arguments_and_actions_are_rejected():

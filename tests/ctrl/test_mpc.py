@@ -66,6 +66,16 @@ def test_late_or_failed_solves_fall_back_to_a_safe_command_and_are_counted():
     np.testing.assert_allclose(v, [max(0.0, 2.0 - step * (k + 1)) for k in range(5)], atol=1e-9)
     assert mpc.stats["overruns"] == 5 and mpc.stats["failures"] == 0
 
+    # on a simulated plant's clock a late solve is still on time: kept, and counted
+    kept = HeightMPC(CFG, target_m=0.040, height_map=MAP, budget_s=0.0, deadline="count")
+    ontime = HeightMPC(CFG, target_m=0.040, height_map=MAP)
+    for m in (kept, ontime):
+        m.v_rad_s = 2.0
+    assert [kept.command(0.01, 1.0) for _ in range(5)] == [ontime.command(0.01, 1.0) for _ in range(5)]
+    assert kept.stats["overruns"] == 5 and kept.stats["deadline"] == "count" and ontime.stats["overruns"] == 0
+    with pytest.raises(ValueError, match="expected deadline 'wall'"):
+        HeightMPC(CFG, height_map=MAP, deadline="soon")
+
     mpc = HeightMPC(CFG, target_m=0.040, height_map=MAP)
 
     def broken(*args):

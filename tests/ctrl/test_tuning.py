@@ -42,7 +42,7 @@ def test_a_local_study_runs_on_two_robots_and_resumes(tmp_path):
     first = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
     again = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
     assert first["trials_in_study"] == 1 and again["trials_in_study"] == 2
-    assert (tmp_path / "local.journal").exists()
+    assert (tmp_path / "local.db").exists()
     assert again["best_value"] <= first["best_value"] and set(again["best_params"]) == {"kp", "ki", "kd"}
 
 
@@ -110,3 +110,61 @@ def test_two_workers_share_one_study_through_postgresql(postgres, tmp_path):
     assert len({t.user_attrs["worker_pid"] for t in done}) == 2       # both workers wrote into the one study
     assert max(s["trials_in_study"] for s in summaries) == 4            # the last to finish saw all four
     assert study.best_value == min(t.value for t in done)
+
+
+def _wait_for(predicate, timeout_s: float, what: str):
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.2)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def test_a_killed_workers_trial_is_failed_and_retried(tmp_path):
+    """A worker SIGKILLed mid-trial leaves it RUNNING; past three silent heartbeats the next worker fails it and
+    runs its parameters again (the default local storage, SQLite)."""
+    import signal
+    import time
+
+    import optuna
+
+    url = f"sqlite:///{tmp_path / 'killed.db'}"
+    cmd = [sys.executable, "-m", "tdcr", "tune", "--storage", url, "--study", "killed", "--trials", "1",
+           "--robots", "1", "--heartbeat-s", "1", "--json", "--out", str(tmp_path)]
+    from tdcr.ctrl.pid import PIDGains
+
+    gains = PIDGains()  # the default gains hold the robot: the victim's trial runs its whole (long) protocol
+    optuna.create_study(study_name="killed", storage=url, direction="minimize").enqueue_trial(
+        {"kp": gains.kp, "ki": gains.ki, "kd": gains.kd})
+    victim = subprocess.Popen(cmd + ["--seconds", "2000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def running():
+        try:
+            study = optuna.load_study(study_name="killed", storage=url)
+        except Exception:  # not created yet
+            return None
+        return [t for t in study.trials if t.state == optuna.trial.TrialState.RUNNING and "worker_pid" in t.user_attrs]
+
+    try:
+        (doomed,) = _wait_for(running, 300, "the first worker's trial to run")
+        time.sleep(1.5)  # it has been beating
+    finally:
+        victim.send_signal(signal.SIGKILL)
+        victim.wait()
+    assert doomed.user_attrs["worker_pid"] == victim.pid
+    study = optuna.load_study(study_name="killed", storage=url)
+    assert study.trials[doomed.number].state == optuna.trial.TrialState.RUNNING   # left behind by the dead worker
+    time.sleep(3.5)  # three silent beats
+    rescue = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert rescue.returncode == 0, rescue.stderr
+    trials = optuna.load_study(study_name="killed", storage=url).trials
+    assert trials[doomed.number].state == optuna.trial.TrialState.FAIL
+    (retry,) = [t for t in trials if t.number != doomed.number]
+    assert retry.state == optuna.trial.TrialState.COMPLETE and retry.params == doomed.params
+    assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(retry) == doomed.number
+    summary = json.loads(rescue.stdout.strip().splitlines()[-1])
+    assert summary["trials_in_study"] == 2 and retry.user_attrs["worker_pid"] != victim.pid

@@ -95,12 +95,18 @@ def test_saved_calibration_round_trips_and_rejects_bad_files(tmp_path):
     np.testing.assert_array_equal(back.iron_W, cal.iron_W)
     np.testing.assert_array_equal(back.hard_iron_T, cal.hard_iron_T)
     assert back.metadata["robot"] == "test" and back.metadata["format_version"] == 1
-    with pytest.raises(ValueError, match="expected 9 boards"):
+    with pytest.raises(ValueError, match=r"expected one for this robot's 8 modules \(9 boards\), got one for 3 modules"):
         RobotCalibration.load(tmp_path / "cal.npz", n_boards=9)
     with pytest.raises(FileNotFoundError, match="calibration: expected an .npz"):
         RobotCalibration.load(tmp_path / "none.npz")
     np.savez(tmp_path / "other.npz", iron_W=cal.iron_W)
-    with pytest.raises(ValueError, match="missing alignment, hard_iron_T, metadata"):
+    with pytest.raises(ValueError, match="expected a JSON metadata array"):
         RobotCalibration.load(tmp_path / "other.npz")
+    np.savez(tmp_path / "other.npz", iron_W=cal.iron_W, metadata=np.array('{"format_version": 1}'))
+    with pytest.raises(ValueError, match="missing hard_iron_T, alignment"):
+        RobotCalibration.load(tmp_path / "other.npz")
+    (tmp_path / "text.npz").write_text("not a zip")
+    with pytest.raises(ValueError, match="calibration: expected an .npz file"):
+        RobotCalibration.load(tmp_path / "text.npz")
     with pytest.raises(ValueError, match="expected finite alignment of shape"):
         RobotCalibration(cal.iron_W, cal.hard_iron_T, np.full((4, 3, 3), np.nan))

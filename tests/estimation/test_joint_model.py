@@ -75,6 +75,36 @@ def test_artifact_round_trip_and_bad_files(trained, tmp_path, rig_data):
     assert back.metadata["format_version"] == 1 and back.metadata["report"]["holdout_median_deg"] == round(report.holdout_median_deg, 4)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         JointModel.load(tmp_path / "missing.npz")
+    odd = model.save(tmp_path / "m.txt")  # written where asked, under the name asked
+    assert odd == tmp_path / "m.txt" and odd.exists() and not (tmp_path / "m.txt.npz").exists()
+    np.testing.assert_array_equal(JointModel.load(odd).predict(rig_data.dB_S[:5]), model.predict(rig_data.dB_S[:5]))
+
+
+def test_a_calibration_is_not_a_joint_model_nor_the_reverse(trained, tmp_path):
+    from tdcr.estimation.calibration import RobotCalibration
+
+    model, _ = trained
+    cal = RobotCalibration(np.tile(np.eye(3), (4, 1, 1)), np.zeros((4, 3)), np.tile(np.eye(3), (4, 1, 1)))
+    with pytest.raises(ValueError, match="expected a file of kind 'joint_model', got 'robot_calibration'"):
+        JointModel.load(cal.save(tmp_path / "cal.npz"))
+    with pytest.raises(ValueError, match="expected a file of kind 'robot_calibration', got 'joint_model'"):
+        RobotCalibration.load(model.save(tmp_path / "jm.npz"))
+
+
+def test_a_model_from_a_rig_of_another_geometry_is_refused(trained, config):
+    import dataclasses
+
+    from tdcr.estimation.joint_model import joint_geometry
+    from tdcr.estimation.observers import make_observer
+
+    model, _ = trained
+    rigged = JointModel(model.weights, model.biases, model.input_mean, model.input_std,
+                        {**model.metadata, "rig_geometry": joint_geometry(config)})
+    for n in (1, 8, 9):  # one joint's model holds for any number of modules
+        make_observer("fused", config.with_modules(n), joint_model=rigged)
+    other = dataclasses.replace(config, pivot_to_next_m=0.012)
+    with pytest.raises(ValueError, match=r"pivot_to_next_m: trained 0.01, robot 0.012"):
+        make_observer("fused", other, joint_model=rigged)
 
 
 def test_csv_round_trip_and_bad_csv(rig_data, tmp_path):
@@ -93,6 +123,8 @@ def test_csv_round_trip_and_bad_csv(rig_data, tmp_path):
         JointDataset.from_csv(worse)
 
 
-def test_training_needs_both_sides_of_the_split(rig_data):
+def test_training_needs_both_sides_of_the_split_and_an_epoch(rig_data):
     with pytest.raises(ValueError, match="expected samples both in and out"):
         train_joint_model(rig_data, holdout_sessions=[99], epochs=1)
+    with pytest.raises(ValueError, match="expected at least 1 epoch, got 0"):
+        train_joint_model(rig_data, holdout_sessions=[3], epochs=0)

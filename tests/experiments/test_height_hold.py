@@ -63,3 +63,24 @@ def test_without_the_compression_model_the_loaded_tip_reads_low():
     r = run(env=env, out=None)
     gap = r["true"]["steady_state_mm"] - r["estimated"]["steady_state_mm"]
     assert 1.5 < gap < 6.0
+
+
+def test_a_seeded_mpc_height_hold_gives_the_same_metrics_beside_cpu_load():
+    """The MPC's budget (set at its median solve time, so that many solves overrun) must not change a simulated run:
+    the simulated plant waits for the policy, so late solves are kept and counted (deadline "count")."""
+    from tdcr.ctrl.env import TendonRobotEnv
+    from tdcr.experiments.height_hold import run
+
+    env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,))
+    quiet = run(controller="mpc", env=env, out=None, seed=3, gains={"budget_s": 0.002})
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        loaded = run(controller="mpc", env=env, out=None, seed=3, gains={"budget_s": 0.002})
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    assert quiet["solver"]["overruns"] > 0 and loaded["solver"]["overruns"] > 0
+    assert loaded["solver"]["overruns"] != quiet["solver"]["solves"]  # not every solve was late
+    for side in ("estimated", "true"):
+        assert loaded[side] == quiet[side]

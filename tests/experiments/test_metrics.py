@@ -102,3 +102,42 @@ def test_fix_errors_are_the_angles_to_the_truth_at_coil_activation():
     assert m.fixes == 13 and m.median_deg < 1e-6 and m.p95_deg > 0.0
     with pytest.raises(ValueError, match="expected magnetic fixes"):
         magnetic_errors(np.zeros(0))
+
+
+def _interleaved(truth, est):
+    """Truth at its rate and estimates in file order, as a recording holds them (each estimate after its truth)."""
+    items = [(g.t_s, 0, g) for g in truth] + [(e.t_s, 1, e) for e in est]
+    return [x for _, _, x in sorted(items, key=lambda x: (x[0], x[1]))]
+
+
+def test_the_streaming_score_equals_the_whole_trial_score_and_holds_a_bounded_window():
+    """Two passes over a stream, in small batches, give the scores of the lists; the pairing's window never grows
+    with the trial (the truth 0.1 s ahead of the newest estimate is never enough to wait for)."""
+    from tdcr.experiments.metrics import StreamingScore
+
+    rng = np.random.default_rng(4)
+    truth, est = truth_and_estimates(frames=3000, heading=0.7, bend_gain=1.1)
+    # a small time lag and noise, so that the offset grid and the heading both matter
+    est = [Estimate(e.t_s + 0.012, e.backbone_W + rng.normal(0, 1e-4, e.backbone_W.shape), e.directions_W,
+                    e.tip_height_m, e.health, e.covariance, e.mag_fix_age_s) for e in est]
+    whole = score(est, truth)
+    stream = _interleaved(truth, est)
+    sc = StreamingScore(batch=16)
+    widest = 0
+    for make in (sc.fit_pass, sc.error_pass):
+        pairing = make()
+        for item in stream:
+            pairing.truth(item) if isinstance(item, GroundTruth) else pairing.estimate(item)
+            widest = max(widest, len(pairing._truth), len(pairing._pending))
+        pairing.finish()
+    streamed = sc.scores()
+    for name, value in whole.as_dict().items():
+        assert streamed.as_dict()[name] == pytest.approx(value, rel=1e-9, abs=1e-9), name
+    assert whole.time_offset_ms != 0.0 and abs(whole.heading_deg) > 30
+    assert widest < 40  # 16 estimates and the truth a few frames around them, of 3000 frames
+
+
+def test_truth_out_of_time_order_is_a_clear_error():
+    truth, est = truth_and_estimates(frames=10)
+    with pytest.raises(ValueError, match="strictly increasing time"):
+        score(est, truth[:5] + truth[4:])

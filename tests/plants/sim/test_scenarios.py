@@ -82,4 +82,4 @@ def test_cli_simulate_writes_a_recording_and_a_plot(tmp_path):
     assert out.exists() and out.with_suffix(".png").exists()
     bad = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "simulate", "--seconds", "-1", "--out", str(out)],
                          capture_output=True, text=True)
-    assert bad.returncode == 2 and "expected a positive duration" in bad.stderr
+    assert bad.returncode == 2 and "argument --seconds: expected a finite number in (0, 604800] s, got -1" in bad.stderr
