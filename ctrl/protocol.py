@@ -31,8 +31,10 @@ class HeightHoldProtocol:
             raise ValueError(f"height hold: expected the load within the trial (0..{self.seconds} s), got {self.load_at_s!r}")
         if not 0 < self.target_m < 0.5:
             raise ValueError(f"height hold: expected a target height in (0, 0.5) m, got {self.target_m!r}")
-        if self.load_kg < 0 or self.load_ramp_s < 0:
+        if not (np.isfinite(self.load_kg) and np.isfinite(self.load_ramp_s)) or self.load_kg < 0 or self.load_ramp_s < 0:
             raise ValueError(f"height hold: expected a load >= 0 kg and a ramp >= 0 s, got {self.load_kg} and {self.load_ramp_s}")
+        if not np.isfinite(self.reject_above_m) or self.reject_above_m <= 0:
+            raise ValueError(f"height hold: expected a rejection limit > 0 m, got {self.reject_above_m!r}")
 
 
 @dataclass

@@ -34,6 +34,8 @@ _FRAME = 9                      # opcode + length
 _FOOTER_LEN = 8 + 8 + 4
 #: a chunk larger than this is taken for a damaged length field (the writer's chunks are 256 KiB)
 MAX_CHUNK_BYTES = 64 << 20
+#: a summary section larger than this is taken for a damaged footer (a 30-minute recording's is ~0.3 MB)
+MAX_SUMMARY_BYTES = 64 << 20
 #: the forward scan for the next valid chunk reads the file in blocks of this size
 _SCAN_BLOCK = 1 << 20
 
@@ -132,7 +134,8 @@ def parse_channel(c: _Cursor) -> ChannelRecord:
 
 
 def parse_message(c: _Cursor) -> MessageRecord:
-    ch, seq, log_time, _publish = c.u16(), c.u32(), c.u64(), c.u64()
+    ch, seq, log_time = c.u16(), c.u32(), c.u64()
+    c.u64()  # publish time (not used)
     return MessageRecord(ch, seq, log_time, bytes(c.take(len(c.data) - c.pos)))
 
 
@@ -265,9 +268,8 @@ class McapWalk:
         summary_start, _offsets_start, crc = struct.unpack("<QQI", tail[_FRAME:_FRAME + _FOOTER_LEN])
         if summary_start == 0:
             return True, None, None
-        if not len(MAGIC) <= summary_start <= footer_at:
+        if not len(MAGIC) <= summary_start <= footer_at or footer_at - summary_start > MAX_SUMMARY_BYTES:
             return True, None, Damage(footer_at, "corrupt", f"the footer points its summary at byte {summary_start}")
-        self._summary_start = summary_start
         f.seek(summary_start)
         body = f.read(footer_at - summary_start)
         crc_bytes = body + tail[:_FRAME + 16]
@@ -291,6 +293,7 @@ class McapWalk:
                     summary.message_count = c.u64()
         except BadRecord as err:
             return True, None, Damage(summary_start, "corrupt", f"the summary section does not parse ({err})")
+        self._summary_start = summary_start  # trusted only now: the data section ends where the summary starts
         return True, summary, None
 
     # --- the data section -------------------------------------------------------------

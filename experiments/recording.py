@@ -202,7 +202,8 @@ class RecordingWriter:
     """Append records to an MCAP file; use as a context manager.
 
     Writes ``<path>.partial``, held with an exclusive lock (a second writer to the same path is
-    refused), and renames it onto ``path`` when closed. Closing after an exception still finishes the
+    refused, and so is a path whose ``.partial`` a killed run left behind: its records are kept),
+    and renames it onto ``path`` when closed. Closing after an exception still finishes the
     file and records why the run ended (``tdcr_end``: "completed", "interrupted" or the error).
 
     Parameters
@@ -222,7 +223,10 @@ class RecordingWriter:
             os.close(fd)
             raise RecordingError(f"recording: expected {self.path} free to write, got another writer holding "
                                  f"{self.partial}") from None
-        os.ftruncate(fd, 0)
+        if os.fstat(fd).st_size > 0:  # a run that died before it finished: its records are not ours to discard
+            os.close(fd)
+            raise RecordingError(f"recording: expected no unfinished recording at {self.partial}, got one (a killed "
+                                 f"or failed run; tdcr replay reads it): move or delete it first")
         self._file = os.fdopen(fd, "wb")
         self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
                                 enable_crcs=True, enable_data_crcs=True)

@@ -77,6 +77,8 @@ def test_a_killed_run_leaves_a_readable_partial_file(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     assert not path.exists()  # the final name only ever holds a finished file
+    with pytest.raises(RecordingError, match="expected no unfinished recording"):
+        RecordingWriter(path)  # a new run does not discard the killed run's records
     rec = read_recording(partial_path(path))
     assert not rec.complete and rec.report.truncated and not rec.report.corrupt and rec.metadata["seed"] == 3
     frames = rec.of_type(AttitudeFrame)
