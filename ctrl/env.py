@@ -20,6 +20,7 @@ TimeLimit wrapper (``max_episode_steps`` at registration).
 
 from __future__ import annotations
 
+from numbers import Integral
 from typing import Any
 
 import gymnasium as gym
@@ -36,6 +37,8 @@ from tdcr.plants.measurements import GroundTruth, SpoolState
 from tdcr.plants.robot import RobotConfig
 
 TASKS = ("height", "shape")
+#: what ``reset(options=...)`` takes, per task
+RESET_OPTIONS = {"height": {"target_height_m"}, "shape": {"target_backbone_m"}}
 #: the reward's error scale: an error of this size costs 1 per step
 REWARD_SCALE_M = 0.010
 #: a joint this far past its bend limit is pressed into its stop
@@ -123,6 +126,11 @@ class TendonRobotEnv(gym.Env):
             check_seed(robot_seed, "robot_seed")
         except ValueError as err:
             raise ValueError(f"env: {err}") from None
+        if not isinstance(compensate_compression, bool):
+            raise ValueError(f"env: compensate_compression: expected True or False, got {compensate_compression!r}")
+        if isinstance(plant, str) and plant != "sim":
+            raise ValueError(f"env: expected plant 'sim' or a plant object, got {plant!r} "
+                             "(the hardware plant is not built yet)")
         self.task, self.config, self.render_mode = task, config, render_mode
         self.shape_targets = shape_targets
         self.compensate_compression = compensate_compression
@@ -135,9 +143,10 @@ class TendonRobotEnv(gym.Env):
         self.plant = None
         self.observer = None
         n, L, k = config.n_modules, config.pivot_spacing_m, config.tendons.count
-        active = tuple(range(k)) if active_tendons is None else tuple(int(i) for i in active_tendons)
-        if not active or any(not 0 <= i < k for i in active):
-            raise ValueError(f"env: expected active tendons among 0..{k - 1}, got {active_tendons!r}")
+        active = tuple(range(k)) if active_tendons is None else tuple(active_tendons)
+        if not active or any(isinstance(i, bool) or not isinstance(i, Integral) or not 0 <= i < k for i in active):
+            raise ValueError(f"env: expected active tendons among 0..{k - 1} (integers), got {active_tendons!r}")
+        active = tuple(int(i) for i in active)
         self.active = np.zeros(k, dtype=bool)
         self.active[list(active)] = True
         v = config.spool.velocity_limit_rad_s
@@ -166,9 +175,6 @@ class TendonRobotEnv(gym.Env):
                 self.plant = SimPlant(self.config, seed=seed, robot_seed=self.robot_seed)
             else:
                 self.plant.reset(seed)
-        elif isinstance(self._plant_spec, str):
-            raise ValueError(f"env: expected plant 'sim' or a plant object, got {self._plant_spec!r} "
-                             "(the hardware plant is not built yet)")
         else:
             self.plant = self._plant_spec
             self.plant.reset(seed)
@@ -204,6 +210,10 @@ class TendonRobotEnv(gym.Env):
 
     # --- the Gymnasium API -------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        unknown = sorted(set(options or {}) - RESET_OPTIONS[self.task])
+        if unknown:
+            raise ValueError(f"env: expected reset options among {', '.join(sorted(RESET_OPTIONS[self.task]))}, "
+                             f"got {', '.join(map(str, unknown))}")
         super().reset(seed=seed)
         plant_seed = int(self.np_random.integers(0, 2**31 - 1))
         self._make_plant(plant_seed)

@@ -19,6 +19,7 @@ is still opened, without a heartbeat (optuna's journal storage has none).
 from __future__ import annotations
 
 import os
+import re
 import warnings
 from pathlib import Path
 
@@ -81,11 +82,31 @@ def make_robots(n_robots: int, *, n_modules: int = 8, tendon: int = 0, asynchron
     return cls(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
 
 
+#: a study's name becomes a file name: letters, digits, "_", "-", "." (not first)
+STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+
+
+def _driver_url(url: str) -> str:
+    """A postgresql:// URL with the PostgreSQL driver that is installed (psycopg 3, else psycopg2) named."""
+    if not url.startswith("postgresql://"):
+        return url
+    for module, dialect in (("psycopg", "psycopg"), ("psycopg2", "psycopg2")):
+        try:
+            __import__(module)
+        except ImportError:
+            continue
+        return f"postgresql+{dialect}://" + url[len("postgresql://"):]
+    raise ValueError("tune: expected a PostgreSQL driver for a postgresql:// storage, got none installed "
+                     "(pip install -e '.[db]')")
+
+
 def study_storage(study: str, storage: str | None, *, out_dir: str | Path = "runs/tune", heartbeat_s: int = HEARTBEAT_S):
     """(optuna storage, where, heartbeat on?): a database URL, else the local SQLite file (or an older journal)."""
     from optuna.exceptions import ExperimentalWarning
     from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
+    if not isinstance(study, str) or not STUDY_NAME.fullmatch(study):
+        raise ValueError(f"tune: study: expected a name of letters, digits, '_', '-' and '.' (not first), got {study!r}")
     if storage is None:
         out = output_dir(out_dir, "out")
         journal = out / f"{study}.journal"
@@ -102,22 +123,44 @@ def study_storage(study: str, storage: str | None, *, out_dir: str | Path = "run
         where = storage.split("@")[-1]
     if isinstance(heartbeat_s, bool) or not isinstance(heartbeat_s, int) or heartbeat_s < 1:
         raise ValueError(f"tune: expected a heartbeat period of at least 1 s (an integer), got {heartbeat_s!r}")
-    with warnings.catch_warnings():  # optuna marks its heartbeat experimental; it is what we rely on
-        warnings.simplefilter("ignore", ExperimentalWarning)
-        rdb = RDBStorage(storage, heartbeat_interval=heartbeat_s, grace_period=GRACE_BEATS * heartbeat_s,
-                         heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRIES))
+    try:
+        with warnings.catch_warnings():  # optuna marks its heartbeat experimental; it is what we rely on
+            warnings.simplefilter("ignore", ExperimentalWarning)
+            rdb = RDBStorage(_driver_url(storage), heartbeat_interval=heartbeat_s,
+                             grace_period=GRACE_BEATS * heartbeat_s,
+                             heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRIES))
+    except ValueError:
+        raise
+    except Exception as err:  # the database's own errors (unreachable, no such folder, bad URL, no driver)
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise ValueError(f"tune: expected a study storage that can be opened, got {where}: "
+                         f"{type(err).__name__}: {first}") from None
     return rdb, where, True
 
 
 def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/tune", seed: int = 0,
-               heartbeat_s: int = HEARTBEAT_S):
-    """The study ``study`` in ``storage`` (:func:`study_storage`), created if new; and where it lives."""
+               heartbeat_s: int = HEARTBEAT_S, controller: str | None = None, seconds: float | None = None):
+    """The study ``study`` in ``storage`` (:func:`study_storage`), created if new; and where it lives.
+
+    A study is for one controller and one trial length (its user attributes, set when it is made): a worker
+    asking for another is refused rather than mixing their scores.
+    """
     import optuna
 
     backend, where, _ = study_storage(study, storage, out_dir=out_dir, heartbeat_s=heartbeat_s)
     sampler = optuna.samplers.TPESampler(seed=seed + os.getpid())  # workers explore differently
-    return optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True,
-                               sampler=sampler), where
+    opened = optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True,
+                                 sampler=sampler)
+    for key, want in (("controller", controller), ("seconds", seconds)):
+        if want is None:
+            continue
+        have = opened.user_attrs.get(key)
+        if have is None:
+            opened.set_user_attr(key, want)
+        elif have != want:
+            raise ValueError(f"tune: study {study!r} ({where}) holds trials of {key} {have!r}, got {want!r}: "
+                             "give this run another --study")
+    return opened, where
 
 
 def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: int = 20, robots: int = 2,
@@ -128,12 +171,13 @@ def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: 
         raise ValueError(f"tune: expected a controller among {', '.join(CONTROLLERS)}, got {controller!r}")
     check_int(trials, "trials", 1, 100_000)
     check_int(robots, "robots", 1, 256)
-    check_seed(seed)
+    seed = check_seed(seed)
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     protocol = HeightHoldProtocol(seconds=seconds)
-    opened, where = open_study(study, storage, out_dir=out_dir, seed=seed, heartbeat_s=heartbeat_s)
+    opened, where = open_study(study, storage, out_dir=out_dir, seed=seed, heartbeat_s=heartbeat_s,
+                               controller=controller, seconds=float(seconds))
     envs = make_robots(robots)
     configs = envs.get_attr("config")
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tdcr.estimation.inputs import check_round
 from tdcr.plants.measurements import AttitudeFrame, MagRound, Record
 from tdcr.plants.robot import MAG_FULL_SCALE_T
 
@@ -79,6 +80,7 @@ class CoilFieldExtractor:
     def update(self, record: Record) -> CoilPulse | None:
         """Take one record; return the pulse of a burst that just ended, if any."""
         if isinstance(record, MagRound):
+            check_round(record, self.n_boards)
             if self._burst is not None and record.coil != self._burst["coil"]:
                 done = self._finish()
                 self._start(record)
@@ -105,6 +107,8 @@ class CoilFieldExtractor:
         if len(hits) == 0:
             return
         value = rnd.mag_S[hits[0]]
+        if not np.all(np.isfinite(value)):  # a broken reading is no sample (the pulse may still have others)
+            return
         if np.any(np.abs(value) >= SATURATION_T):
             b["saturated"] = True
         fresh = b["last_bits"] is None or not np.array_equal(value, b["last_bits"])

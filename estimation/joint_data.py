@@ -66,7 +66,15 @@ class JointDataset:
     @classmethod
     def from_csv(cls, path: str | Path) -> "JointDataset":
         path = require_file(path, "joint data", "a CSV file")
-        with open(path, newline="") as f:
+        try:
+            return cls._read_csv(path)
+        except UnicodeDecodeError as err:
+            raise ValueError(f"joint data: expected UTF-8 text in {path}, got bytes that are not ({err.reason} at byte "
+                             f"{err.start})") from None
+
+    @classmethod
+    def _read_csv(cls, path: Path) -> "JointDataset":
+        with open(path, newline="", encoding="utf-8") as f:
             reader = csv.reader(f)
             header = tuple(next(reader, ()))
             if header != CSV_COLUMNS:

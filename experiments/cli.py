@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from tdcr.experiments.arguments import (arg_input_file, arg_int, arg_output_dir, arg_output_file, arg_real,
@@ -44,8 +45,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     summary = run(recording=args.recording, observer=args.observer, joint_model=args.joint_model,
                   calibration=args.calibration)
     _print_summary(summary, args.json)
-    if summary.get("warning"):
-        print(f"tdcr replay: warning: {summary['warning']}", file=sys.stderr)
+    for warning in summary["warnings"]:
+        print(f"tdcr replay: warning: {warning}", file=sys.stderr)
     if summary["corrupt"]:
         print(f"tdcr replay: error: {args.recording} is corrupt ({'; '.join(summary['damage'])}); "
               f"the figures above cover the {summary['records_read']} records that passed their checks", file=sys.stderr)
@@ -62,7 +63,7 @@ def _cmd_height_hold(args: argparse.Namespace) -> int:
     summary = run(controller=args.controller, plant=args.plant, seconds=args.seconds, target_m=1e-3 * args.target_mm,
                   seed=args.seed, tendon=args.tendon, out=args.out, progress=not args.json and sys.stderr.isatty())
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps(_finite(summary), allow_nan=False))
         return 0
     for side in ("estimated", "true"):
         if summary[side] is not None:
@@ -78,7 +79,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     result = run(n_modules=args.modules, out_dir=args.out)
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(_finite(result), allow_nan=False))
         return 0
     for row in result["operating_points"]:
         print(f"{row['operating_point']}:")
@@ -113,7 +114,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                  cyclic_s=args.cyclic_seconds, hold_s=args.hold_seconds,
                  out_dir=args.out, config=_robot(args), progress=not args.json and sys.stderr.isatty())
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(_finite(result), allow_nan=False))
     else:
         print("Backbone RMSE (mm)\n" + markdown_table(result, "backbone_rmse_mm"))
         print("Tip RMSE (mm)\n" + markdown_table(result, "tip_rmse_mm"))
@@ -122,9 +123,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _finite(value):
+    """The summary with NaN and inf as null (strict JSON has no NaN)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    return value
+
+
 def _print_summary(summary: dict, as_json: bool) -> None:
     if as_json:
-        print(json.dumps(summary))
+        print(json.dumps(_finite(summary), allow_nan=False))
         return
     width = max(len(k) for k in summary)
     for k, v in summary.items():
@@ -226,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--robots", type=arg_int(1, 256), default=2, help="simulated robots per trial (one process each)")
     t.add_argument("--controller", default="pid", choices=("pid", "mpc"))
     t.add_argument("--storage", help="database URL shared by workers (postgresql://user@host/db); "
-                                     "default: a journal file in --out")
+                                     "default: the SQLite file --out/STUDY.db")
     t.add_argument("--seed", type=seed, default=0)
     t.add_argument("--seconds", type=arg_seconds(lo=40.0), default=40.0, help="control time of each height hold")
     t.add_argument("--heartbeat-s", type=arg_int(1, 3600), default=10,

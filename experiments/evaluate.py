@@ -19,7 +19,7 @@ import numpy as np
 
 from tdcr.estimation.calibration import RobotCalibration
 from tdcr.plants.checks import check_int, check_seconds, check_seed
-from tdcr.plants.files import output_dir, output_file, write_text_atomically
+from tdcr.plants.files import NPZ_MAGIC, PNG_MAGIC, check_replaceable, output_dir, output_file, write_text_atomically
 from tdcr.estimation.fused import FusedObserver
 from tdcr.estimation.sim_assets import sim_calibration
 from tdcr.estimation.joint_data import JointDataset
@@ -97,7 +97,7 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
     ``cyclic_s`` and ``hold_s``: lengths of the two drift recordings (the paper: 500 s and 30 min); 0 skips one.
     """
     check_int(trials, "trials", 1, 1000)
-    check_seed(seed)
+    seed = check_seed(seed)
     check_seconds(seconds)
     check_seconds(init_s, "init_s", lo=1.0)
     check_seconds(cyclic_s, "cyclic_s", allow_zero=True)
@@ -108,6 +108,8 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         out = output_dir(out_dir, "out")
         outputs = {name: output_file(out / name, "out") for name in ("table.json", "table.md", "calibration.npz",
                                                                      "figure.png")}
+        check_replaceable(outputs["calibration.npz"], NPZ_MAGIC)
+        check_replaceable(outputs["figure.png"], PNG_MAGIC)
     config = config or RobotConfig()
     data = JointDataset.from_rig(collect(config, poses, 3, seed))
     model, report = train_joint_model(data, holdout_sessions=[2], epochs=60, seed=seed)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.plants.checks import check_seed
+from tdcr.plants.checks import check_int, check_seed
 from tdcr.experiments.recording import RecordingWriter, plot_path
 from tdcr.plants.files import output_file
 from tdcr.ctrl.protocol import HeightHoldProtocol, run_height_hold
@@ -56,8 +56,10 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     """
     if plant != "sim":
         raise ValueError(f"height hold: expected plant 'sim', got {plant!r} (the hardware plant is not built yet)")
-    check_seed(seed)
-    check_seed(robot_seed, "robot_seed")
+    seed = check_seed(seed)
+    robot_seed = check_seed(robot_seed, "robot_seed")
+    tendon = check_int(tendon, "tendon", 0, 3)
+    n_modules = check_int(n_modules, "n_modules", 1, 64)
     protocol = HeightHoldProtocol(target_m=target_m, seconds=seconds, load_at_s=load_at_s, load_kg=load_kg,
                                   load_ramp_s=load_ramp_s)
     import gymnasium as gym
@@ -100,6 +102,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         if writer is not None:
             writer.close(ended)
             env.record_sink = None
+            if ended != "completed" and png is not None:
+                png.unlink(missing_ok=True)  # the figure of the recording this run replaced
     if trace.rejected:
         raise TrialRejected(f"height hold: expected the initial height within {1e3 * protocol.reject_above_m:.0f} mm "
                             f"of straight, got {1e3 * trace.initial_height_m:.1f} mm (trial rejected)")

@@ -322,10 +322,7 @@ class McapWalk:
             if lost is None:
                 content = f.read(length)
                 if op == OP_DATA_END:
-                    stored = struct.unpack("<I", content[:4])[0] if length >= 4 else 0
-                    if stored and crc_ok and stored != crc:
-                        yield Item(pos, "damage", damage=Damage(pos, "corrupt", f"the data section fails its CRC-32 "
-                                                                f"(stored {stored:#010x}, computed {crc:#010x})"))
+                    yield from self._data_end(pos, content, crc if crc_ok else None)
                     break
                 crc = zlib.crc32(content, zlib.crc32(head, crc))
                 try:
@@ -354,6 +351,48 @@ class McapWalk:
             yield Item(pos, "damage", damage=Damage(pos, "corrupt", f"{lost}; the walk resumes at the chunk at byte {nxt}"))
             pos = anchor = nxt
         yield Item(pos, "end")
+
+    def _data_end(self, pos: int, content: bytes, crc: int | None) -> Iterator[Item]:
+        """Damage at the DataEnd record at ``pos``: its CRC (``crc``: the running one, None after damage), its
+        size, and what follows it in a file that did not finish."""
+        if len(content) != 4:
+            yield Item(pos, "damage", damage=Damage(pos, "corrupt", f"expected a DataEnd record of 4 bytes, got "
+                                                    f"{len(content)}"))
+            return
+        stored = struct.unpack("<I", content)[0]
+        if stored and crc is not None and stored != crc:
+            yield Item(pos, "damage", damage=Damage(pos, "corrupt", f"the data section fails its CRC-32 "
+                                                    f"(stored {stored:#010x}, computed {crc:#010x})"))
+        after = pos + _FRAME + 4
+        if self._summary_start and after != self._summary_start:
+            yield Item(after, "damage", damage=Damage(after, "corrupt", f"{self._summary_start - after} bytes between "
+                                                      "the data section and the summary"))
+        if not self.finished:
+            yield Item(after, "damage", damage=self._tail_damage(after))
+
+    def _tail_damage(self, pos: int) -> Damage:
+        """What ends a file whose data section is whole but that has no valid footer: a summary cut short
+        (truncated) or one that does not frame (corrupt)."""
+        f = self.f
+        while pos < self.size:
+            f.seek(pos)
+            head = f.read(_FRAME)
+            if len(head) < _FRAME:
+                break
+            op, length = head[0], struct.unpack("<Q", head[1:])[0]
+            if op not in _SUMMARY_OPCODES:
+                return Damage(pos, "corrupt", f"expected a summary record after the data section, got opcode {op:#04x} "
+                                              "(every record before it passed its checks)")
+            if pos + _FRAME + length > self.size:
+                break
+            pos += _FRAME + length
+            if op == OP_FOOTER:
+                if self.size - pos >= len(MAGIC):
+                    return Damage(pos, "corrupt", "the footer or the closing magic is damaged (every record passed "
+                                                  "its checks)")
+                break
+        return Damage(pos, "truncated", "the file ends inside its summary section, before its footer (every record "
+                                        "passed its checks)")
 
     @property
     def data_end(self) -> int:
@@ -397,8 +436,10 @@ class McapWalk:
         """The offset of the first chunk after ``pos`` that passes its checks: from the summary's chunk index
         when the summary passed its CRC, else by scanning forward."""
         if self.summary is not None:
-            return next((at for at in sorted(self.summary.chunk_offsets) if at > pos and self._chunk_at(at)), None)
-        at = pos + 1
+            indexed = next((at for at in sorted(self.summary.chunk_offsets) if at > pos and self._chunk_at(at)), None)
+            if indexed is not None:
+                return indexed
+        at = pos + 1  # no summary, or an index that names nothing valid after pos: scan
         while at < self.data_end:
             at = self._find_opcode(at)
             if at < 0:
@@ -421,6 +462,7 @@ class McapWalk:
         return -1
 
 
+_SUMMARY_OPCODES = {OP_SCHEMA, OP_CHANNEL, OP_CHUNK_INDEX, 0x0A, OP_STATISTICS, 0x0D, 0x0E, OP_FOOTER}
 _DATA_OPCODES = {OP_HEADER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX, 0x09, OP_METADATA,
                  OP_DATA_END}
 _NAMES = {OP_HEADER: "header", OP_SCHEMA: "schema", OP_CHANNEL: "channel", OP_MESSAGE: "message", OP_CHUNK: "chunk",

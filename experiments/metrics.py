@@ -44,7 +44,11 @@ class TruthTrack:
             k = int(np.argmax(np.diff(t) <= 0))
             raise ValueError(f"metrics: expected ground truth in strictly increasing time, got t = {t[k + 1]!r} s "
                              f"after {t[k]!r} s")
-        return cls(t, np.array([g.backbone_W for g in truth]), np.array([g.joint_dir_W for g in truth]))
+        p, u = np.array([g.backbone_W for g in truth]), np.array([g.joint_dir_W for g in truth])
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(u))):
+            k = int(np.argmax(~(np.all(np.isfinite(p), axis=(1, 2)) & np.all(np.isfinite(u), axis=(1, 2)))))
+            raise ValueError(f"metrics: expected finite ground truth, got NaN or inf at t = {t[k]!r} s")
+        return cls(t, p, u)
 
     def at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pivots and directions at times t_s, linearly interpolated (directions renormalized)."""
@@ -144,6 +148,8 @@ class TruthPairing:
         if not g.t_s > self._t_last:
             raise ValueError(f"metrics: expected ground truth in strictly increasing time, got t = {g.t_s!r} s "
                              f"after {self._t_last!r} s")
+        if not (np.all(np.isfinite(g.backbone_W)) and np.all(np.isfinite(g.body_quat_xyzw))):
+            raise ValueError(f"metrics: expected finite ground truth, got NaN or inf at t = {g.t_s!r} s")
         self._t_last = g.t_s
         self._truth.append(g)
         self.truths += 1

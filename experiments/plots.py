@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.plants.files import write_atomically
+from tdcr.plants.files import PNG_MAGIC, write_atomically
 
 
 def _pyplot():
@@ -22,7 +22,7 @@ def save_figure(fig, path: str | Path) -> Path:
     """Write a figure as PNG at exactly ``path`` (atomically) and close it."""
     plt = _pyplot()
     try:
-        return write_atomically(path, lambda f: fig.savefig(f, format="png", dpi=110))
+        return write_atomically(path, lambda f: fig.savefig(f, format="png", dpi=110), replaces=PNG_MAGIC)
     finally:
         plt.close(fig)
 

@@ -26,15 +26,16 @@ import os
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, BinaryIO, Iterator
 
 import numpy as np
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
+from tdcr.experiments.mcap_scan import MAGIC as MCAP_MAGIC
 from tdcr.experiments.mcap_scan import BadRecord, ChannelRecord, Damage, McapWalk, MessageRecord, SchemaRecord
 from tdcr.experiments.ros2_schemas import msgdef
-from tdcr.plants.files import output_file, require_file
+from tdcr.plants.files import PNG_MAGIC, check_replaceable, output_file, require_file, starts_with
 from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound, Record, SpoolState
 
 FORMAT_VERSION = "2"
@@ -48,6 +49,8 @@ TOPICS = {
 }
 _BY_TOPIC = {topic: (cls, name) for cls, (topic, name) in TOPICS.items()}
 _ZERO9 = [0.0] * 9
+#: damaged places and lost ranges a read report keeps (the rest are counted)
+MAX_DAMAGE = 50
 #: what a message on a channel that no (surviving) channel record defines decodes to
 _UNKNOWN_CHANNEL = object()
 
@@ -165,10 +168,34 @@ def metadata_crc(values: dict[str, str]) -> str:
     return f"{zlib.crc32(text.encode()):08x}"
 
 
+def _json_default(value):
+    """numpy scalars and arrays as the Python values they hold (run descriptions often carry them)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"recording: expected JSON-serializable metadata, got a {type(value).__name__}")
+
+
 def _sealed(meta: dict) -> dict[str, str]:
     """A metadata record's values (each a JSON text) with their ``crc32``."""
-    values = {k: json.dumps(v) for k, v in meta.items()}
+    try:
+        values = {str(k): json.dumps(v, default=_json_default, allow_nan=False) for k, v in meta.items()}
+    except ValueError as err:  # NaN or inf in the description
+        raise ValueError(f"recording: expected finite numbers in the metadata, got {err}") from None
     return {**values, "crc32": metadata_crc(values)}
+
+
+def _holds_records(fd: int) -> bool:
+    """Whether the (unfinished) file open at ``fd`` holds a chunk that passes its checks."""
+    size = os.fstat(fd).st_size
+    if size == 0:
+        return False
+    with open(os.dup(fd), "rb") as f:
+        try:
+            return any(item.kind == "chunk" and item.records for item in McapWalk(f, size).items())
+        except BadRecord:
+            return False  # not even an MCAP header: nothing recorded
 
 
 def _opened(values: dict[str, str], where: str) -> dict:
@@ -194,7 +221,7 @@ def plot_path(recording: Path) -> Path:
     png = recording.with_suffix(".png")
     if png == recording:
         raise ValueError(f"out: expected a recording path that its figure cannot overwrite (.mcap), got {recording}")
-    return output_file(png, "plot")
+    return check_replaceable(output_file(png, "plot"), PNG_MAGIC)
 
 
 # --- writing ----------------------------------------------------------------------------------------
@@ -215,6 +242,10 @@ class RecordingWriter:
 
     def __init__(self, path: str | Path, metadata: dict | None = None, *, chunk_size: int = 256 * 1024) -> None:
         self.path = output_file(path, "recording")
+        if self.path.is_file() and not starts_with(self.path, MCAP_MAGIC):
+            raise RecordingError(f"recording: expected to write a new recording or replace one, got {self.path}, an "
+                                 "existing file that is not an MCAP recording (it is not replaced)")
+        sealed = _sealed({"format_version": FORMAT_VERSION, **(metadata or {})})  # before any file is made
         self.partial = partial_path(self.path)
         fd = os.open(self.partial, os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -223,28 +254,44 @@ class RecordingWriter:
             os.close(fd)
             raise RecordingError(f"recording: expected {self.path} free to write, got another writer holding "
                                  f"{self.partial}") from None
-        if os.fstat(fd).st_size > 0:  # a run that died before it finished: its records are not ours to discard
+        if _holds_records(fd):  # a run that died before it finished: its records are not ours to discard
             os.close(fd)
-            raise RecordingError(f"recording: expected no unfinished recording at {self.partial}, got one (a killed "
-                                 f"or failed run; tdcr replay reads it): move or delete it first")
+            raise RecordingError(f"recording: expected no unfinished recording at {self.partial}, got one with "
+                                 "records (a killed or failed run; tdcr replay reads it): move or delete it first")
+        os.ftruncate(fd, 0)
+        os.lseek(fd, 0, os.SEEK_SET)  # the check above moved the shared offset
         self._file = os.fdopen(fd, "wb")
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                                enable_crcs=True, enable_data_crcs=True)
-        self._mcap.start(profile="ros2", library="tdcr-loop")
-        from mcap_ros2._dynamic import serialize_dynamic
+        self.closed = False
+        try:
+            self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                                    enable_crcs=True, enable_data_crcs=True)
+            self._mcap.start(profile="ros2", library="tdcr-loop")
+            from mcap_ros2._dynamic import serialize_dynamic
 
-        self._channels: dict[type, tuple[int, Any]] = {}
-        for cls, (topic, name) in TOPICS.items():
-            datatype, text = msgdef(name)
-            schema_id = self._mcap.register_schema(datatype, "ros2msg", text.encode())
-            channel_id = self._mcap.register_channel(topic, "cdr", schema_id)
-            self._channels[cls] = (channel_id, serialize_dynamic(datatype, text)[datatype])
-        self._mcap.add_metadata(META_NAME, _sealed({"format_version": FORMAT_VERSION, **(metadata or {})}))
+            self._channels: dict[type, tuple[int, Any]] = {}
+            for cls, (topic, name) in TOPICS.items():
+                datatype, text = msgdef(name)
+                schema_id = self._mcap.register_schema(datatype, "ros2msg", text.encode())
+                channel_id = self._mcap.register_channel(topic, "cdr", schema_id)
+                self._channels[cls] = (channel_id, serialize_dynamic(datatype, text)[datatype])
+            self._mcap.add_metadata(META_NAME, sealed)
+            self._file.flush()
+        except OSError as err:
+            self._abandon()
+            raise self._located(err) from None
         self.count = 0
         self.last_t_s: float | None = None
-        self._file.flush()
         self._flushed = self._file.tell()
-        self.closed = False
+
+    def _located(self, err: OSError) -> OSError:
+        """The OS error with the file it concerns (a full disk names the recording)."""
+        return err if err.filename else OSError(err.errno, err.strerror, str(self.partial))
+
+    def _abandon(self) -> None:
+        """Give up on a file that holds no records yet (nothing to keep)."""
+        self.closed = True
+        self._file.close()
+        self.partial.unlink(missing_ok=True)
 
     def write(self, record: Record) -> None:
         try:
@@ -252,14 +299,17 @@ class RecordingWriter:
         except KeyError:
             raise TypeError(f"recording: expected a measurement record, got {type(record).__name__}") from None
         ns = _micros(record.t_s) * 1000
-        self._mcap.add_message(channel_id, log_time=ns, data=encoder(encode(record)), publish_time=ns,
-                               sequence=self.count)
-        self.count += 1
-        self.last_t_s = record.t_s
-        pos = self._file.tell()
-        if pos != self._flushed:  # a chunk was finished: hand it to the OS now
-            self._file.flush()
-            self._flushed = pos
+        try:
+            self._mcap.add_message(channel_id, log_time=ns, data=encoder(encode(record)), publish_time=ns,
+                                   sequence=self.count)
+            self.count += 1
+            self.last_t_s = record.t_s
+            pos = self._file.tell()
+            if pos != self._flushed:  # a chunk was finished: hand it to the OS now
+                self._file.flush()
+                self._flushed = pos
+        except OSError as err:
+            raise self._located(err) from None
 
     def write_all(self, records) -> None:
         for r in records:
@@ -271,12 +321,15 @@ class RecordingWriter:
             return self.path
         self.closed = True
         try:
+            self._mcap.flush()  # the last chunk first: the end-of-run record follows every record
             self._mcap.add_metadata(END_NAME, _sealed({"records": self.count, "last_t_s": self.last_t_s,
                                                        "ended": ended}))
             self._mcap.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
             os.replace(self.partial, self.path)
+        except OSError as err:
+            raise self._located(err) from None
         finally:
             self._file.close()  # releases the lock
         return self.path
@@ -312,6 +365,23 @@ class ReadReport:
     expected_records: int | None = None   # from the end-of-run record
     ended: str | None = None          # "completed", "interrupted", "error: ..." (None: no end record read)
     ignored_topics: set[str] = field(default_factory=set)
+    more_damage: int = 0              # damaged places found beyond the first MAX_DAMAGE
+
+    def add(self, damage: Damage) -> None:
+        """Note one damaged place (the first MAX_DAMAGE are kept, the rest counted)."""
+        if len(self.damage) < MAX_DAMAGE:
+            self.damage.append(damage)
+        else:
+            self.more_damage += 1
+
+    def lose(self, first: int, last: int) -> None:
+        """Note the records ``first..last`` as lost (adjacent ranges merge; the first MAX_DAMAGE kept)."""
+        if self.lost and self.lost[-1][1] == first - 1:
+            self.lost[-1] = (self.lost[-1][0], last)
+        elif len(self.lost) < MAX_DAMAGE:
+            self.lost.append((first, last))
+        else:
+            self.lost[-1] = (self.lost[-1][0], last)
 
     @property
     def corrupt(self) -> bool:
@@ -330,7 +400,9 @@ class ReadReport:
         """One line: how the file stands and where it is damaged."""
         if self.complete:
             return f"{self.path}: complete, {self.records} records, run {self.ended}"
-        parts = [str(d) for d in self.damage]
+        parts = [str(d) for d in self.damage[:5]]
+        if len(self.damage) > 5 or self.more_damage:
+            parts.append(f"and {len(self.damage) - 5 + self.more_damage} more damaged places")
         if self.lost:
             n = sum(b - a + 1 for a, b in self.lost)
             parts.append(f"{n} records lost (" + ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in self.lost[:5])
@@ -341,8 +413,8 @@ class ReadReport:
     def as_dict(self) -> dict:
         return {"complete": self.complete, "corrupt": self.corrupt, "truncated": self.truncated,
                 "records_read": self.records, "records_expected": self.expected_records, "ended": self.ended,
-                "damage": [str(d) for d in self.damage],
-                "records_lost": sum(b - a + 1 for a, b in self.lost)}
+                "damage": [str(d) for d in self.damage], "more_damage": self.more_damage,
+                "records_lost": sum(b - a + 1 for a, b in self.lost), "ignored_topics": sorted(self.ignored_topics)}
 
 
 class RecordingReader:
@@ -352,20 +424,23 @@ class RecordingReader:
     ``report`` (a :class:`ReadReport`) is complete once iteration ends. Use as a context manager.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, fileobj: BinaryIO | None = None, size: int | None = None) -> None:
+        """``fileobj`` (with ``size``): read this already open file, as it was when it was ``size`` bytes long,
+        instead of opening ``path`` (several passes over one file read the same bytes even if the path is
+        replaced or the file grows meanwhile); it is not closed."""
         try:
-            self.path = require_file(path, "recording", "an MCAP file")
+            self.path = require_file(path, "recording", "an MCAP file") if fileobj is None else Path(path)
         except FileNotFoundError as err:
             raise RecordingError(str(err)) from None
-        self._f = open(self.path, "rb")
+        self._own = fileobj is None
+        self._f = open(self.path, "rb") if fileobj is None else fileobj
         try:
-            self._open()
+            self._open(os.fstat(self._f.fileno()).st_size if size is None else size)
         except BaseException:
-            self._f.close()
+            self.close()
             raise
 
-    def _open(self) -> None:
-        size = os.fstat(self._f.fileno()).st_size
+    def _open(self, size: int) -> None:
         try:
             self._walk = McapWalk(self._f, size)
         except BadRecord:
@@ -384,13 +459,14 @@ class RecordingReader:
                 self.metadata = _opened(item.metadata.values, f"the metadata record at byte {item.offset}")
                 break
             if item.kind == "damage" and item.damage is self._walk.summary_damage:
-                self.report.damage.append(item.damage)
+                self.report.add(item.damage)
                 continue
             if item.kind in ("damage", "chunk", "end"):
                 found = str(item.damage) if item.kind == "damage" else (
                     f"a chunk at byte {item.offset}" if item.kind == "chunk" else "the end of the data")
-                raise (RecordingDamaged if item.kind == "damage" else RecordingError)(f"recording: {self.path}: expected the '{META_NAME}' metadata record before "
-                                     f"the first chunk (docs/recording.md), got {found}")
+                error = RecordingDamaged if item.kind == "damage" else RecordingError
+                raise error(f"recording: {self.path}: expected the '{META_NAME}' metadata record before the first "
+                            f"chunk (docs/recording.md), got {found}")
         version = self.metadata.get("format_version")
         if version != FORMAT_VERSION:
             hint = " (format 1 files carry no checksum over their metadata; record them again)" if version == "1" else ""
@@ -459,58 +535,69 @@ class RecordingReader:
         damaged_since_last = bool(rep.damage)
         for item in self._items:
             if item.kind == "damage":
-                rep.damage.append(item.damage)
+                rep.add(item.damage)
                 damaged_since_last = True
             elif item.kind == "metadata" and item.metadata.name == END_NAME:
-                try:
-                    end = _opened(item.metadata.values, f"the end-of-run record at byte {item.offset}")
-                    rep.expected_records, rep.ended = int(end["records"]), str(end["ended"])
-                except (RecordingError, KeyError, TypeError, ValueError) as err:
-                    rep.damage.append(Damage(item.offset, "corrupt", f"end-of-run record: {err}"))
+                self._end_record(item)
             elif item.kind == "chunk":
+                repeats = 0
                 for rec in item.records:
                     if not isinstance(rec, MessageRecord):
                         self._learn(rec)
                         continue
                     if rec.sequence < expected:
-                        rep.damage.append(Damage(item.offset, "corrupt", f"message {rec.sequence} repeats or comes "
-                                                 f"out of order (expected {expected} or later)"))
+                        repeats += 1
                         continue
                     if rec.sequence > expected:
-                        rep.lost.append((expected, rec.sequence - 1))
+                        rep.lose(expected, rec.sequence - 1)
                         if not damaged_since_last:
-                            rep.damage.append(Damage(item.offset, "corrupt", f"records {expected}-{rec.sequence - 1} "
-                                                     "are missing before this chunk"))
+                            rep.add(Damage(item.offset, "corrupt", f"records {expected}-{rec.sequence - 1} are "
+                                           "missing before this chunk"))
                     damaged_since_last = False
                     expected = rec.sequence + 1
                     record = self._record(rec)
                     if record is _UNKNOWN_CHANNEL:
-                        if rep.lost and rep.lost[-1][1] == rec.sequence - 1:
-                            rep.lost[-1] = (rep.lost[-1][0], rec.sequence)
-                        else:
-                            rep.lost.append((rec.sequence, rec.sequence))
+                        rep.lose(rec.sequence, rec.sequence)
                         if rec.channel_id not in self._undefined:
                             self._undefined.add(rec.channel_id)
-                            rep.damage.append(Damage(item.offset, "corrupt", f"messages on channel {rec.channel_id}, "
-                                                     "whose channel record was lost with a damaged chunk"))
+                            rep.add(Damage(item.offset, "corrupt", f"messages on channel {rec.channel_id}, whose "
+                                           "channel record was lost with a damaged chunk"))
                     elif record is not None:
                         rep.records += 1
                         yield rec.sequence, record
-        if rep.expected_records is not None and expected < rep.expected_records:
-            rep.lost.append((expected, rep.expected_records - 1))
-            if not rep.damage:
-                rep.damage.append(Damage(self._walk.data_end, "corrupt", f"records {expected}-"
-                                         f"{rep.expected_records - 1} of {rep.expected_records} are missing"))
+                if repeats:
+                    rep.add(Damage(item.offset, "corrupt", f"{repeats} messages of this chunk repeat earlier sequence "
+                                   f"numbers (expected {expected} or later); they were not returned"))
+        if rep.expected_records is not None and expected != rep.expected_records:
+            if expected < rep.expected_records:
+                rep.lose(expected, rep.expected_records - 1)
+            rep.add(Damage(self._walk.data_end, "corrupt", f"the end-of-run record counts {rep.expected_records} "
+                           f"records, the file holds {expected}"))
         if rep.ended is None and not rep.damage:
             kind = "corrupt" if rep.finished else "truncated"
-            rep.damage.append(Damage(self._walk.data_end, kind, "the file ends without its end-of-run record"
-                                     + ("" if rep.finished else " (a killed run)")))
+            rep.add(Damage(self._walk.data_end, kind, "the file ends without its end-of-run record"
+                           + ("" if rep.finished else " (a killed run)")))
+
+    def _end_record(self, item) -> None:
+        """The end-of-run record: its count and how the run ended, each checked."""
+        rep = self.report
+        try:
+            end = _opened(item.metadata.values, f"the end-of-run record at byte {item.offset}")
+            count, ended = end.get("records"), end.get("ended")
+            if isinstance(count, bool) or not isinstance(count, int) or count < 0 or not isinstance(ended, str):
+                raise RecordingError(f"expected a count >= 0 and a reason, got records {count!r} and ended {ended!r}")
+            if rep.expected_records is not None:
+                raise RecordingError("a second end-of-run record")
+            rep.expected_records, rep.ended = count, ended
+        except RecordingError as err:
+            rep.add(Damage(item.offset, "corrupt", f"end-of-run record: {err}"))
 
     def __iter__(self) -> Iterator[Record]:
         return (r for _, r in self.indexed())
 
     def close(self) -> None:
-        self._f.close()
+        if self._own:
+            self._f.close()
 
     def __enter__(self) -> "RecordingReader":
         return self

@@ -8,14 +8,19 @@ recording's length, so a 32-minute static hold replays like a 20 s trial.
 
 from __future__ import annotations
 
+import os
 import tomllib
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
+
+from tdcr.estimation.estimate import Health
 from tdcr.estimation.observers import make_observer
 from tdcr.experiments.metrics import StreamingScore
 from tdcr.experiments.recording import RecordingError, RecordingReader
 from tdcr.plants.config_io import ConfigError
+from tdcr.plants.files import require_file
 from tdcr.plants.measurements import AttitudeFrame, GroundTruth
 from tdcr.plants.robot import RobotConfig
 
@@ -41,12 +46,24 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
 
     ``joint_model`` is the artifact the ``fused`` and ``magnetic`` variants need; ``calibration`` a
     saved robot calibration (W_i, A_i). Without one W_i is the identity and A_i is fitted in the
-    recording's first 45 s. The summary carries the read report (``complete``, ``corrupt``,
-    ``truncated``, ``damage``, ``records_lost``, ``ended``); a damaged file is scored on what survived.
+    recording's first 45 s. The file is opened once and every pass reads the same bytes (even if the
+    path is replaced or a live ``.partial`` grows meanwhile). The summary carries the read report
+    (``complete``, ``corrupt``, ``truncated``, ``damage``, ``records_lost``, ``ended``), how many
+    estimates carried each health flag, and ``warnings``; a damaged file is scored on what survived.
     """
-    with RecordingReader(recording) as reader:
-        metadata = reader.metadata
-    config = recording_config(metadata, recording)
+    try:
+        path = require_file(recording, "recording", "an MCAP file")
+    except FileNotFoundError as err:
+        raise RecordingError(str(err)) from None
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        with RecordingReader(path, fileobj=f, size=size) as reader:
+            metadata = reader.metadata
+        return _replay(path, f, size, metadata, observer, joint_model, calibration)
+
+
+def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model, calibration) -> dict:
+    config = recording_config(metadata, path)
     model = cal = None
     if joint_model is not None:
         from tdcr.estimation.joint_model import JointModel
@@ -63,43 +80,59 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
         """One pass: the recording's truth and the observer's estimates, in file order."""
         obs = make_observer(observer, config, joint_model=model, calibration=cal)
         frames = estimates = 0
-        with RecordingReader(recording) as r:
+        flags = {flag.name: 0 for flag in Health if flag}
+        with RecordingReader(path, fileobj=f, size=size) as r:
             for record in r:
                 if isinstance(record, GroundTruth):
                     yield record
                     continue
                 if isinstance(record, AttitudeFrame):
                     if record.n_boards != config.n_boards:
-                        raise RecordingError(f"recording: {recording}: expected attitude frames of {config.n_boards} "
+                        raise RecordingError(f"recording: {path}: expected attitude frames of {config.n_boards} "
                                              f"boards (its robot_toml), got one of {record.n_boards} at t = {record.t_s} s")
                     frames += 1
                 e = obs.update(record)
                 if e is not None:
                     estimates += 1
+                    for flag in Health:
+                        if flag and np.any(e.health & flag):
+                            flags[flag.name] += 1
                     yield e
-            last.update(report=r.report, observer=obs, frames=frames, estimates=estimates)
+            last.update(report=r.report, observer=obs, frames=frames, estimates=estimates, flags=flags)
 
     scorer = StreamingScore()
     fit = scorer.fit_pass()
     for item in stream():
         fit.truth(item) if isinstance(item, GroundTruth) else fit.estimate(item)
+    report, obs = last["report"], last["observer"]
+    if last["frames"] == 0:
+        topics = ", ".join(sorted(report.ignored_topics)) or "none"
+        raise RecordingError(f"recording: {path}: expected attitude frames on /tdcr/attitude, got none "
+                             f"(other topics: {topics}; {report.describe()})")
     if fit.truths and fit.estimates:
         fit.finish()
         errors = scorer.error_pass()
         for item in stream():
             errors.truth(item) if isinstance(item, GroundTruth) else errors.estimate(item)
         errors.finish()
-    obs = last["observer"]
-    out = {"recording": str(recording), "observer": observer, **last["report"].as_dict(),
+    warnings = []
+    out = {"recording": str(path), "observer": observer, **report.as_dict(),
            "attitude_frames": last["frames"], "estimates": last["estimates"], "n_modules": config.n_modules,
-           "robot": "its robot_toml" if "robot_toml" in metadata else "default (the recording names none)"}
+           "robot": "its robot_toml" if "robot_toml" in metadata else "default (the recording names none)",
+           "estimates_flagged": {k: v for k, v in last["flags"].items() if v}}
+    if report.ended not in (None, "completed"):
+        warnings.append(f"the run ended {report.ended}")
+    if out["estimates_flagged"].get("BAD_QUATERNION"):
+        warnings.append(f"{out['estimates_flagged']['BAD_QUATERNION']} estimates held a board's last good attitude "
+                        "(NaN or non-unit quaternions in the recording)")
     if observer in ("fused", "magnetic"):
         out["magnetic_fixes"] = obs.fix_count
         out["initialization_window_done"] = obs.headings_found is not None or obs.fix_count > 0
         if obs.fix_count == 0:
-            out["warning"] = (f"no magnetic fix was applied (the recording ends before the {obs.init_s:g} s "
-                              "initialization window, or holds no coil pulses): these estimates are the quaternion "
-                              "chain's")
+            warnings.append(f"no magnetic fix was applied (the recording ends before the {obs.init_s:g} s "
+                            "initialization window, or holds no usable coil pulses): these estimates are the "
+                            "quaternion chain's")
     if fit.truths and fit.estimates:
         out.update(scorer.scores().as_dict())
+    out["warnings"] = warnings
     return out

@@ -30,7 +30,7 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
     Returns the run summary (units in the key names).
     """
     check_seconds(seconds)
-    check_seed(seed)
+    seed = check_seed(seed)
     config = config or RobotConfig()
     sc = scenarios.build(scenario, config, seed)
     plant = sc.make_plant(config, seed)
@@ -89,6 +89,8 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
             bar.close()
         if writer:
             writer.close(ended)
+            if ended != "completed" and png is not None:
+                png.unlink(missing_ok=True)  # the figure of the recording this run replaced
     wall = time.perf_counter() - wall0
     tip_xyz_a = np.array(tip_xyz)
     summary = {

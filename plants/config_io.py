@@ -121,16 +121,24 @@ def to_mapping(obj: Any) -> dict:
 
 
 def load_toml(cls: type[T], path: str | Path) -> T:
-    """Load a configuration dataclass from a TOML file."""
+    """Load a configuration dataclass from a TOML file (errors name the file)."""
     try:
         path = require_file(path, "config", "a TOML file")
     except FileNotFoundError as err:
         raise ConfigError(str(err)) from None
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: expected UTF-8 TOML text, got bytes that are not UTF-8 ({err.reason} at byte "
+                          f"{err.start})") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: expected valid TOML, got a syntax error: {err}") from None
-    return from_mapping(cls, data)
+    try:
+        return from_mapping(cls, data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
 
 
 def dump_toml(obj: Any) -> str:

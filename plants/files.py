@@ -26,6 +26,8 @@ def require_file(path: str | Path, what: str, kind: str) -> Path:
         raise FileNotFoundError(f"{what}: expected {kind}, but {p} does not exist")
     if p.is_dir():
         raise FileNotFoundError(f"{what}: expected {kind}, got the directory {p}")
+    if not p.is_file():
+        raise FileNotFoundError(f"{what}: expected {kind}, got {p}, which is not a regular file (a device or a pipe)")
     if not os.access(p, os.R_OK):
         raise FileNotFoundError(f"{what}: expected {kind} that can be read, got {p} (permission denied)")
     return p
@@ -74,13 +76,34 @@ def output_dir(path: str | Path, what: str) -> Path:
     return p
 
 
-def write_atomically(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
+def starts_with(path: Path, magic: bytes) -> bool:
+    """Whether the file at ``path`` begins with ``magic`` (a file's kind, for :func:`write_atomically`)."""
+    with open(path, "rb") as f:
+        return f.read(len(magic)) == magic
+
+
+#: the first bytes of the kinds of file the package writes
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+NPZ_MAGIC = b"PK\x03\x04"
+
+
+def check_replaceable(path: str | Path, magic: bytes | None) -> Path:
+    """``path``, if no file is there or the one there starts with ``magic`` (is of the kind about to replace it)."""
+    path = Path(path)
+    if magic is not None and path.is_file() and not starts_with(path, magic):
+        raise OutputError(f"out: expected a new file or one of the same kind to replace, got {path}, an existing "
+                          "file of another kind (it is not replaced)")
+    return path
+
+
+def write_atomically(path: str | Path, write: Callable[[BinaryIO], None], *, replaces: bytes | None = None) -> Path:
     """Call ``write(f)`` on a temporary sibling of ``path`` (opened "wb"), fsync it, then rename it onto ``path``.
 
     The file is written exactly at ``path`` (no suffix is added). On any error the temporary file is
-    removed and ``path`` is left as it was.
+    removed and ``path`` is left as it was. ``replaces``: the magic an existing file at ``path`` must
+    start with to be replaced (a recording is never overwritten by a model, say).
     """
-    path = Path(path)
+    path = check_replaceable(path, replaces)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as f:

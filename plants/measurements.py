@@ -25,6 +25,18 @@ def _readonly(*arrays: np.ndarray) -> None:
         a.setflags(write=False)
 
 
+def _shapes(record: str, t_s: float, **arrays: tuple[np.ndarray, tuple]) -> None:
+    """Refuse a record whose arrays do not have the shapes they must share (``None`` in a shape: any length),
+    or whose stamp is not a finite number."""
+    if not isinstance(t_s, (int, float, np.floating)) or not np.isfinite(t_s):
+        raise ValueError(f"{record}: expected a finite stamp in s, got {t_s!r}")
+    for name, (a, shape) in arrays.items():
+        a = np.asarray(a)
+        if a.ndim != len(shape) or any(want is not None and got != want for got, want in zip(a.shape, shape)):
+            want = str(tuple("k" if w is None else w for w in shape)).replace("'", "")
+            raise ValueError(f"{record} at t = {t_s} s: expected {name} of shape {want}, got {a.shape}")
+
+
 @dataclass(frozen=True, eq=False)
 class AttitudeFrame:
     """One sweep of 96-byte blocks over all boards.
@@ -47,6 +59,9 @@ class AttitudeFrame:
     mag_S: np.ndarray
 
     def __post_init__(self) -> None:
+        n = len(self.board_t_s)
+        _shapes("attitude frame", self.t_s, board_t_s=(self.board_t_s, (n,)), quat_xyzw=(self.quat_xyzw, (n, 4)),
+                accel_S=(self.accel_S, (n, 3)), gyro_S=(self.gyro_S, (n, 3)), mag_S=(self.mag_S, (n, 3)))
         _readonly(self.board_t_s, self.quat_xyzw, self.accel_S, self.gyro_S, self.mag_S)
 
     @property
@@ -76,6 +91,11 @@ class MagRound:
     mag_S: np.ndarray
 
     def __post_init__(self) -> None:
+        k = len(self.boards)
+        _shapes("magnetometer round", self.t_s, boards=(self.boards, (k,)), mag_S=(self.mag_S, (k, 3)))
+        if len(np.unique(self.boards)) != k or self.coil in self.boards:
+            raise ValueError(f"magnetometer round at t = {self.t_s} s: expected distinct receivers other than the "
+                             f"coil's board {self.coil}, got {np.asarray(self.boards).tolist()}")
         _readonly(self.boards, self.mag_S)
 
 
@@ -104,6 +124,10 @@ class SpoolState:
     def __post_init__(self) -> None:
         if self.current_A is None:
             object.__setattr__(self, "current_A", np.zeros(len(self.position_rad)))
+        n = len(self.position_rad)
+        _shapes("spool state", self.t_s, position_rad=(self.position_rad, (n,)), velocity_rad_s=(self.velocity_rad_s, (n,)),
+                goal_velocity_rad_s=(self.goal_velocity_rad_s, (n,)), torque_enabled=(self.torque_enabled, (n,)),
+                current_A=(self.current_A, (n,)))
         _readonly(self.position_rad, self.velocity_rad_s, self.goal_velocity_rad_s, self.torque_enabled, self.current_A)
 
 
@@ -125,6 +149,9 @@ class GroundTruth:
     tendon_tension_N: np.ndarray
 
     def __post_init__(self) -> None:
+        n = len(self.backbone_W)
+        _shapes("ground truth", self.t_s, backbone_W=(self.backbone_W, (n, 3)), body_quat_xyzw=(self.body_quat_xyzw, (n, 4)),
+                tendon_tension_N=(self.tendon_tension_N, (None,)))
         _readonly(self.backbone_W, self.body_quat_xyzw, self.tendon_tension_N)
 
     @property

@@ -218,8 +218,6 @@ class RobotConfig:
     def _check_geometry(self) -> None:
         """Parts that must fit together: the pivot chain, the disks, the neck, the holes, the coil, the chip."""
         disk_r = self.disk_diameter_m / 2
-        if self.pivot_radius_m >= self.pivot_spacing_m:
-            raise _invalid("pivot_radius_m", f"less than the pivot spacing {self.pivot_spacing_m}", self.pivot_radius_m)
         if self.joint_height_m >= self.pivot_spacing_m:
             raise _invalid("joint_height_m", f"less than the pivot spacing {self.pivot_spacing_m:.4g} m (pivot_radius_m + "
                            "electronics_offset_m + pivot_to_next_m), so that neighbouring joints do not overlap",

@@ -129,3 +129,24 @@ def test_shape_reward_compares_the_observed_backbone_with_its_target():
     assert obs["backbone_m"][-1, 0] > 0.02                    # toward +x, tendon 0's side, in the base frame
     assert reward == pytest.approx(shape_reward(obs["backbone_m"], obs["target_backbone_m"]), abs=1e-3)
     env.close()
+
+
+def test_steps_need_a_reset_and_finite_actions_and_the_arguments_are_what_they_say():
+    from gymnasium.error import ResetNeeded
+
+    env = TendonRobotEnv(n_modules=2, observer="quaternion")
+    with pytest.raises(ResetNeeded, match="expected reset"):
+        env.step(np.zeros(4))
+    env.reset(seed=0)
+    for bad in (np.array([np.nan, 0, 0, 0]), np.array([np.inf, 0, 0, 0])):
+        with pytest.raises(ValueError, match="expected a finite action"):
+            env.step(bad)
+    with pytest.raises(ValueError, match="expected reset options among target_height_m, got target"):
+        env.reset(seed=0, options={"target": 0.03})
+    for tendons in ((0.7,), (True,), (4,)):
+        with pytest.raises(ValueError, match="expected active tendons among 0..3"):
+            TendonRobotEnv(n_modules=2, observer="quaternion", active_tendons=tendons)
+    with pytest.raises(ValueError, match="compensate_compression: expected True or False"):
+        TendonRobotEnv(n_modules=2, observer="quaternion", compensate_compression="no")
+    with pytest.raises(ValueError, match="hardware plant is not built yet"):
+        TendonRobotEnv(n_modules=2, observer="quaternion", plant="hw")  # at once, not at the first reset

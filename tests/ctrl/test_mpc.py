@@ -179,3 +179,13 @@ def test_batched_shape_model_equals_a_joint_by_joint_reference():
     for k, (a_x, a_y) in enumerate(pulls):
         np.testing.assert_allclose(batch[k], reference(a_x, a_y), atol=1e-15)
     np.testing.assert_allclose(bm.jacobians(pulls[:, 0], pulls[:, 1])[1], bm.jacobian(1.3, -2.2), atol=1e-15)
+
+
+def test_the_solve_log_stays_bounded(monkeypatch):
+    import tdcr.ctrl.mpc as mpc_module
+
+    monkeypatch.setattr(mpc_module, "SOLVE_HISTORY", 3)
+    mpc = HeightMPC(CFG, target_m=0.040, height_map=MAP)
+    for _ in range(10):
+        mpc.command(0.01, 1.0)
+    assert len(mpc.solve_ms) == 3 and mpc.stats["solves"] == 10

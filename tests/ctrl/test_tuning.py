@@ -80,13 +80,11 @@ def postgres(tmp_path):
     subprocess.run(as_user + [pg_ctl, "-D", str(data), "-w", "-l", str(root / "pg.log"), "-o",
                               f"-p {port} -k {sock} -c listen_addresses=''", "start"], check=True, capture_output=True)
     try:
-        import psycopg2
+        import psycopg
 
-        conn = psycopg2.connect(dbname="postgres", user="tdcr", host=str(sock), port=port)
-        conn.autocommit = True
-        conn.cursor().execute("CREATE DATABASE tune")
-        conn.close()
-        yield f"postgresql+psycopg2://tdcr@/tune?host={sock}&port={port}"
+        with psycopg.connect(dbname="postgres", user="tdcr", host=str(sock), port=port, autocommit=True) as conn:
+            conn.execute("CREATE DATABASE tune")
+        yield f"postgresql://tdcr@/tune?host={sock}&port={port}"  # the README's form: the db extra's driver
     finally:
         subprocess.run(as_user + [pg_ctl, "-D", str(data), "-m", "fast", "stop"], capture_output=True)
         shutil.rmtree(root, ignore_errors=True)
@@ -134,13 +132,13 @@ def test_a_killed_workers_trial_is_failed_and_retried(tmp_path):
 
     url = f"sqlite:///{tmp_path / 'killed.db'}"
     cmd = [sys.executable, "-m", "tdcr", "tune", "--storage", url, "--study", "killed", "--trials", "1",
-           "--robots", "1", "--heartbeat-s", "1", "--json", "--out", str(tmp_path)]
+           "--robots", "1", "--heartbeat-s", "1", "--seconds", "120", "--json", "--out", str(tmp_path)]
     from tdcr.ctrl.pid import PIDGains
 
     gains = PIDGains()  # the default gains hold the robot: the victim's trial runs its whole (long) protocol
     optuna.create_study(study_name="killed", storage=url, direction="minimize").enqueue_trial(
         {"kp": gains.kp, "ki": gains.ki, "kd": gains.kd})
-    victim = subprocess.Popen(cmd + ["--seconds", "2000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    victim = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def running():
         try:
@@ -151,7 +149,7 @@ def test_a_killed_workers_trial_is_failed_and_retried(tmp_path):
 
     try:
         (doomed,) = _wait_for(running, 300, "the first worker's trial to run")
-        time.sleep(1.5)  # it has been beating
+        time.sleep(1.0)  # it has been beating (the trial takes several seconds)
     finally:
         victim.send_signal(signal.SIGKILL)
         victim.wait()
@@ -168,3 +166,19 @@ def test_a_killed_workers_trial_is_failed_and_retried(tmp_path):
     assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(retry) == doomed.number
     summary = json.loads(rescue.stdout.strip().splitlines()[-1])
     assert summary["trials_in_study"] == 2 and retry.user_attrs["worker_pid"] != victim.pid
+
+
+def test_a_study_is_for_one_controller_and_one_trial_length_and_a_plain_name(tmp_path):
+    from tdcr.ctrl.tuning import open_study
+
+    open_study("one", None, out_dir=tmp_path, controller="pid", seconds=40.0)
+    open_study("one", None, out_dir=tmp_path, controller="pid", seconds=40.0)  # the same again: resumed
+    with pytest.raises(ValueError, match="holds trials of controller 'pid', got 'mpc'"):
+        open_study("one", None, out_dir=tmp_path, controller="mpc", seconds=40.0)
+    with pytest.raises(ValueError, match="holds trials of seconds 40.0, got 45.0"):
+        open_study("one", None, out_dir=tmp_path, controller="pid", seconds=45.0)
+    for bad in ("", "a/b", "../out", ".hidden"):
+        with pytest.raises(ValueError, match="study: expected a name of letters"):
+            open_study(bad, None, out_dir=tmp_path)
+    with pytest.raises(ValueError, match="expected a study storage that can be opened"):
+        open_study("x", f"sqlite:///{tmp_path}/no/such/dir/x.db")

@@ -99,3 +99,34 @@ def test_fused_converges_from_arbitrary_per_board_headings(config, minute):
     true = plant.spread.heading0_rad[2:] - plant.spread.heading0_rad[1]
     found = fused.heading[2:] - fused.heading[1]
     assert np.degrees(np.max(np.abs(np.angle(np.exp(1j * (found - true)))))) < 15.0
+
+
+def test_fixes_are_kept_in_a_bounded_window_and_streamed_out(config, minute, monkeypatch):
+    import tdcr.estimation.fused as fused_module
+
+    model, iron, records = minute
+    monkeypatch.setattr(fused_module, "FIX_HISTORY", 5)
+    streamed = []
+    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=45.0,
+                          on_fix=streamed.append)
+    for r in records:
+        fused.update(r)
+    assert fused.fix_count == len(streamed) > 20 and len(fused.fixes) == 5
+    assert list(fused.fixes) == streamed[-5:]
+
+
+def test_rounds_of_another_robot_are_refused(config, minute):
+    from tdcr.plants.measurements import MagRound
+
+    model, iron, records = minute
+    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=45.0)
+    n = config.n_boards
+    for coil, boards, match in ((99, [1, 2], "coil among 0..8"), (-3, [1, 2], "coil among 0..8"),
+                                (0, [1, 12], "receivers among boards 0..9")):
+        with pytest.raises(ValueError, match=match):
+            fused.update(MagRound(1.0, coil, np.array(boards), np.zeros((2, 3))))
+    with pytest.raises(ValueError, match="distinct receivers other than the coil's board"):
+        MagRound(1.0, 2, np.array([1, 2]), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="distinct receivers"):
+        MagRound(1.0, 0, np.array([1, 1]), np.zeros((2, 3)))
+    assert n == 10

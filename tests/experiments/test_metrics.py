@@ -141,3 +141,25 @@ def test_truth_out_of_time_order_is_a_clear_error():
     truth, est = truth_and_estimates(frames=10)
     with pytest.raises(ValueError, match="strictly increasing time"):
         score(est, truth[:5] + truth[4:])
+
+
+def test_non_finite_truth_is_a_clear_error_not_a_nan_score():
+    truth, est = truth_and_estimates(frames=20)
+    broken = GroundTruth(truth[5].t_s, np.full_like(truth[5].backbone_W, np.nan), truth[5].body_quat_xyzw,
+                         truth[5].tendon_tension_N)
+    with pytest.raises(ValueError, match="expected finite ground truth, got NaN or inf at t = 0.3"):
+        score(est, truth[:5] + [broken] + truth[6:])
+
+
+def test_records_whose_arrays_do_not_agree_are_refused():
+    from tdcr.plants.measurements import AttitudeFrame, SpoolState
+
+    n = 5
+    with pytest.raises(ValueError, match=r"expected mag_S of shape \(5, 3\), got \(10, 3\)"):
+        AttitudeFrame(0.0, np.zeros(n), np.zeros((n, 4)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((10, 3)))
+    with pytest.raises(ValueError, match="expected a finite stamp"):
+        AttitudeFrame(float("nan"), np.zeros(n), np.zeros((n, 4)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
+    with pytest.raises(ValueError, match=r"expected velocity_rad_s of shape \(4,\), got \(3,\)"):
+        SpoolState(0.0, np.zeros(4), np.zeros(3), np.zeros(4), np.ones(4, bool), np.zeros(4))
+    with pytest.raises(ValueError, match=r"expected body_quat_xyzw of shape \(3, 4\)"):
+        GroundTruth(0.0, np.zeros((3, 3)), np.zeros((2, 4)), np.zeros(4))

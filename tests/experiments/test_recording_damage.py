@@ -116,14 +116,18 @@ def test_replay_of_a_corrupt_file_names_the_damage_and_exits_non_zero(tmp_path, 
     assert proc.returncode == 0 and "is truncated" in proc.stderr
 
 
-def _foreign(path, *, version="2", schema_text=None, encoding="ros2msg", seal=True):
-    """A recording as another writer might make it: our layout with one thing changed."""
+def _foreign(path, *, version="2", schema_text=None, encoding="ros2msg", seal=True, schema_name=None, n=1,
+             end=None, chunked=True, crcs=True, topic="/tdcr/spools", index=True, chunk_size=1 << 20):
+    """A recording as another writer might make it: our layout (n spool states) with one thing changed."""
+    from mcap.writer import IndexType
+
     with open(path, "wb") as f:
-        w = McapWriter(f, enable_crcs=True)
+        w = McapWriter(f, enable_crcs=crcs, use_chunking=chunked, chunk_size=chunk_size,
+                       index_types=IndexType.ALL if index else IndexType.MESSAGE)
         w.start(profile="ros2", library="elsewhere")
         datatype, text = msgdef("tdcr_msgs/SpoolState")
-        sid = w.register_schema(datatype, encoding, (schema_text or text).encode())
-        cid = w.register_channel("/tdcr/spools", "cdr", sid)
+        sid = w.register_schema(schema_name or datatype, encoding, (schema_text or text).encode())
+        cid = w.register_channel(topic, "cdr", sid)
         meta = {"format_version": version}
         values = rec_mod._sealed(meta) if seal else {k: json.dumps(v) for k, v in meta.items()}
         w.add_metadata("tdcr", values)
@@ -132,9 +136,13 @@ def _foreign(path, *, version="2", schema_text=None, encoding="ros2msg", seal=Tr
         enc = serialize_dynamic(datatype, text)[datatype]
         from tdcr.plants.measurements import SpoolState
 
-        s = SpoolState(0.0, np.zeros(4), np.zeros(4), np.zeros(4), np.ones(4, bool), np.zeros(4))
-        w.add_message(cid, log_time=0, data=enc(rec_mod.encode(s)), publish_time=0, sequence=0)
-        w.add_metadata("tdcr_end", rec_mod._sealed({"records": 1, "last_t_s": 0.0, "ended": "completed"}))
+        for k in range(n):
+            s = SpoolState(0.02 * k, np.full(4, float(k)), np.zeros(4), np.zeros(4), np.ones(4, bool), np.zeros(4))
+            w.add_message(cid, log_time=k, data=enc(rec_mod.encode(s)), publish_time=k, sequence=k)
+        if chunked:
+            w.flush()
+        end = {"records": n, "last_t_s": 0.02 * (n - 1), "ended": "completed"} if end is None else end
+        w.add_metadata("tdcr_end", rec_mod._sealed(end))
         w.finish()
     return path
 
@@ -185,3 +193,167 @@ def test_fuzz_no_damaged_copy_returns_a_changed_record(tmp_path, recording):
         else:
             outcomes["whole"] += 1
     assert sum(outcomes.values()) == 1200 and outcomes["partial"] > 300, outcomes
+
+
+@pytest.mark.parametrize("end, match", [
+    ({"records": 3, "last_t_s": 0.0, "ended": "completed"}, "counts 3 records, the file holds 5"),
+    ({"records": 9, "last_t_s": 0.0, "ended": "completed"}, "counts 9 records, the file holds 5"),
+    ({"records": -5, "last_t_s": 0.0, "ended": "completed"}, "expected a count >= 0"),
+    ({"records": 5.7, "last_t_s": 0.0, "ended": "completed"}, "expected a count >= 0"),
+    ({"records": 5, "last_t_s": 0.0, "ended": [1, 2]}, "expected a count >= 0 and a reason"),
+])
+def test_the_end_of_run_count_must_match_exactly(tmp_path, end, match):
+    with RecordingReader(_foreign(tmp_path / "end.mcap", n=5, end=end)) as r:
+        assert len(list(r)) == 5
+        rep = r.report
+    assert rep.corrupt and not rep.complete and any(match in d.what for d in rep.damage)
+
+
+def test_what_no_checksum_covers_is_refused(tmp_path):
+    """Messages outside chunks, chunks without a CRC, and a schema of another name on one of our topics."""
+    with pytest.raises(RecordingError, match="outside a chunk, where no CRC covers it"):
+        read_recording(_foreign(tmp_path / "unchunked.mcap", n=5, chunked=False))
+    with RecordingReader(_foreign(tmp_path / "nocrc.mcap", n=5, crcs=False)) as r:
+        assert list(r) == []
+        assert r.report.corrupt and any("got 0 (none)" in d.what for d in r.report.damage), r.report.damage
+    with pytest.raises(RecordingError, match="expected schema 'tdcr_msgs/msg/SpoolState', got 'other_msgs/msg/Spools'"):
+        read_recording(_foreign(tmp_path / "name.mcap", schema_name="other_msgs/msg/Spools"))
+
+
+def test_a_file_with_none_of_our_topics_is_refused_by_replay(tmp_path):
+    path = _foreign(tmp_path / "topics.mcap", n=5, topic="/elsewhere/spools")
+    rec = read_recording(path)
+    assert rec.records == [] and rec.report.ignored_topics == {"/elsewhere/spools"}
+    from tdcr.experiments.replay import run
+
+    with pytest.raises(RecordingError, match=r"expected attitude frames on /tdcr/attitude, got none \(other topics: "
+                                             "/elsewhere/spools"):
+        run(recording=path)
+
+
+def test_a_repeated_chunk_is_not_returned_twice(tmp_path, recording):
+    path, records, data, chunks = recording
+    a, b = chunks[2], chunks[3]
+    doubled = tmp_path / "doubled.mcap"
+    doubled.write_bytes(data[:b] + data[a:b] + data[b:])  # chunk 2 (and its message index) twice
+    with RecordingReader(doubled) as r:
+        seqs = _check_subset(r, records)
+        rep = r.report
+    assert seqs == list(range(len(records))) and rep.corrupt
+    assert any("repeat earlier sequence numbers" in d.what for d in rep.damage)
+
+
+def test_a_broken_last_chunk_of_a_finished_file_is_corrupt_not_truncated(tmp_path, recording):
+    path, records, data, chunks = recording
+    d = bytearray(data)
+    d[chunks[-1] + 1:chunks[-1] + 9] = struct.pack("<Q", len(data) * 4)
+    bad = tmp_path / "last.mcap"
+    bad.write_bytes(bytes(d))
+    with RecordingReader(bad) as r:
+        _check_subset(r, records)
+        rep = r.report
+    assert rep.finished and rep.corrupt and not rep.truncated
+
+
+def test_cuts_at_record_boundaries_and_in_the_summary_are_truncations(tmp_path, recording):
+    path, records, data, chunks = recording
+    for cut in (chunks[-1], chunks[-1] + 1, len(data) - 1, _summary_start(data) + 10):
+        short = tmp_path / "short.mcap"
+        short.write_bytes(data[:cut])
+        with RecordingReader(short) as r:
+            seqs = _check_subset(r, records)
+            rep = r.report
+        assert rep.truncated and not rep.corrupt and not rep.complete, (cut, rep.damage)
+        if cut > chunks[-1] + 100:
+            assert seqs == list(range(len(records)))  # only the summary was lost
+            assert "every record passed its checks" in rep.describe()
+
+
+def test_damage_outside_the_records_is_still_reported(tmp_path, recording):
+    """The summary's CRC, the data section's CRC (a message index is covered by nothing else) and DataEnd's size."""
+    path, records, data, chunks = recording
+    summary = _summary_start(data)
+    data_end = summary - 13
+    index = chunks[1] + 9 + struct.unpack("<Q", data[chunks[1] + 1:chunks[1] + 9])[0] + 20  # inside a message index
+    for at, match in ((summary + 40, "summary section fails its CRC"), (index, "data section fails its CRC"),
+                      (data_end + 1, "DataEnd record of 4 bytes")):
+        with RecordingReader(_damaged(tmp_path, data, at)) as r:
+            seqs = _check_subset(r, records)
+            rep = r.report
+        assert rep.corrupt and any(match in d.what for d in rep.damage), (at, rep.damage)
+        assert seqs == list(range(len(records)))
+
+
+def test_without_a_chunk_index_the_records_after_damage_are_found_by_a_scan(tmp_path):
+    path = _foreign(tmp_path / "noindex.mcap", n=400, index=False, chunk_size=2048)
+    good = read_recording(path)
+    assert good.complete and len(good.records) == 400
+    data = path.read_bytes()
+    chunks = [8 + off for off, op, _ in frames(memoryview(data)[8:_summary_start(data)]) if op == OP_CHUNK]
+    d = bytearray(data)
+    d[chunks[1] + 1:chunks[1] + 9] = struct.pack("<Q", len(data) * 4)
+    bad = tmp_path / "noindex_bad.mcap"
+    bad.write_bytes(bytes(d))
+    with RecordingReader(bad) as r:
+        got = list(r.indexed())
+        rep = r.report
+    assert rep.corrupt and got[-1][0] == 399 and len(got) > 300
+    assert rep.as_dict()["records_lost"] == 400 - len(got) > 0
+
+
+def test_replay_reads_one_file_even_when_the_path_is_replaced_between_passes(tmp_path, recording, monkeypatch):
+    from tdcr.experiments import replay
+
+    path, records, data, _ = recording
+    mine = tmp_path / "mine.mcap"
+    mine.write_bytes(data)
+    expected = replay.run(recording=mine)
+    other = tmp_path / "other.mcap"
+    plant = SimPlant(seed=9)
+    with RecordingWriter(other, {"robot_toml": rec_mod.read_recording(path).metadata["robot_toml"]}) as w:
+        w.write_all(plant.run_until(1.4) + wind(plant, 2, 1.4, 2.0))
+
+    class Swapping(replay.StreamingScore):
+        def error_pass(self):
+            os.replace(other, mine)  # another run renames its recording onto the path between the passes
+            return super().error_pass()
+
+    monkeypatch.setattr(replay, "StreamingScore", Swapping)
+    got = replay.run(recording=mine)
+    assert not other.exists()
+    assert got["backbone_rmse_mm"] == expected["backbone_rmse_mm"] and got["records_read"] == expected["records_read"]
+
+
+def test_a_writer_that_fails_before_recording_leaves_nothing_and_takes_numpy_values(tmp_path):
+    with pytest.raises(ValueError, match="finite numbers in the metadata"):
+        RecordingWriter(tmp_path / "a.mcap", {"gain": float("nan")})
+    assert not list(tmp_path.iterdir())
+    with RecordingWriter(tmp_path / "a.mcap", {"seed": np.int64(3), "gains": np.array([1.0, 2.0])}) as w:
+        w.write_all([])
+    assert read_recording(tmp_path / "a.mcap").metadata["gains"] == [1.0, 2.0]
+    (tmp_path / "b.mcap.partial").write_bytes(b"\x89MCAP0\r\n")  # a run that died before its first record
+    with RecordingWriter(tmp_path / "b.mcap") as w:  # holds nothing to keep: the path is free
+        w.write_all([])
+
+
+def test_no_writer_replaces_a_file_of_another_kind(tmp_path, recording):
+    from tdcr.experiments.simulate import run as simulate
+    from tdcr.plants.files import OutputError
+
+    path, records, data, _ = recording
+    kept = tmp_path / "run.mcap"
+    kept.write_bytes(data)
+    with pytest.raises(ValueError, match="ending in .mcap"):  # its plot would be written over it
+        simulate(scenario="3d-curl", seconds=0.5, seed=0, out=tmp_path / "run.png")
+    with pytest.raises(ValueError, match="that its figure cannot overwrite"):
+        rec_mod.plot_path(tmp_path / "run.png")
+    notes = tmp_path / "notes.mcap"
+    notes.write_text("my notes")
+    with pytest.raises(RecordingError, match="not an MCAP recording"):
+        RecordingWriter(notes)
+    from tdcr.estimation.calibration import RobotCalibration
+
+    cal = RobotCalibration(np.tile(np.eye(3), (4, 1, 1)), np.zeros((4, 3)), np.tile(np.eye(3), (4, 1, 1)))
+    with pytest.raises(OutputError, match="an existing file of another kind"):
+        cal.save(kept)
+    assert kept.read_bytes() == data and notes.read_text() == "my notes"

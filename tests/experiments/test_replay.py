@@ -24,3 +24,41 @@ def test_replay_scores_the_variants_and_needs_a_model_for_the_fused_one(tmp_path
     missing = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "replay", str(tmp_path / "none.mcap")],
                              capture_output=True, text=True)
     assert missing.returncode == 2 and "does not exist" in missing.stderr
+
+
+def test_broken_quaternions_and_an_interrupted_run_are_named_not_hidden(tmp_path):
+    """Records the observer can only hold through (NaN quaternions) are counted and warned about, and so is a run
+    that did not complete; the streaming score equals the score of the lists."""
+    import numpy as np
+
+    from tdcr.estimation.observers import make_observer
+    from tdcr.experiments.metrics import score
+    from tdcr.experiments.recording import RecordingWriter
+    from tdcr.experiments.replay import run
+    from tdcr.plants.measurements import AttitudeFrame, GroundTruth
+    from tdcr.plants.robot import RobotConfig
+    from tdcr.plants.sim.plant import SimPlant
+    from tests.plants.sim.helpers import wind
+
+    config = RobotConfig()
+    plant = SimPlant(config, seed=4)
+    records = plant.run_until(1.0) + wind(plant, 0, 1.0, 3.0)
+    broken = []
+    for k, r in enumerate(records):
+        if isinstance(r, AttitudeFrame) and k % 7 == 0 and r.t_s > 1.0:
+            q = r.quat_xyzw.copy()
+            q[3] = np.nan
+            r = AttitudeFrame(r.t_s, r.board_t_s, q, r.accel_S, r.gyro_S, r.mag_S)
+        broken.append(r)
+    path = tmp_path / "broken.mcap"
+    with RecordingWriter(path, {"robot_toml": config.to_toml()}) as w:
+        w.write_all(broken)
+        w.close("interrupted")
+    summary = run(recording=path)
+    assert summary["estimates_flagged"]["BAD_QUATERNION"] > 5
+    assert any("held a board's last good attitude" in w for w in summary["warnings"])
+    assert any("ended interrupted" in w for w in summary["warnings"])
+    obs = make_observer("quaternion", config)
+    est = [e for r in broken if (e := obs.update(r)) is not None]
+    whole = score(est, [r for r in broken if isinstance(r, GroundTruth)])
+    assert summary["backbone_rmse_mm"] == round(whole.backbone_rmse_mm, 4)

@@ -114,3 +114,12 @@ def test_a_pair_period_shorter_than_a_sweep_still_advances():
     records = plant.run_until(1.0)
     from tdcr.plants.measurements import AttitudeFrame
     assert 8 <= sum(isinstance(r, AttitudeFrame) for r in records) <= 12  # one 52 ms sweep per ~92 ms burst + sweep
+
+
+@pytest.mark.parametrize("data, field, why", [
+    ({"coil": {"outer_radius_m": 0.021}}, "coil.outer_radius_m", "a trace that fits on the disk"),
+    ({"coil": {"pitch_m": 0.002}}, "coil.turns_per_layer", "turns that fit inside the outer radius"),
+])
+def test_a_coil_that_does_not_fit_its_board_is_refused(data, field, why):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.") + ": expected " + why):
+        RobotConfig.from_dict(data)
