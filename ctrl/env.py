@@ -39,6 +39,8 @@ from tdcr.plants.robot import RobotConfig
 TASKS = ("height", "shape")
 #: what ``reset(options=...)`` takes, per task
 RESET_OPTIONS = {"height": {"target_height_m"}, "shape": {"target_backbone_m"}}
+#: what a plant object must offer the env (the SimPlant interface)
+PLANT_METHODS = ("reset", "next_frame", "command", "set_torque_enabled")
 #: the reward's error scale: an error of this size costs 1 per step
 REWARD_SCALE_M = 0.010
 #: a joint this far past its bend limit is pressed into its stop
@@ -131,6 +133,10 @@ class TendonRobotEnv(gym.Env):
         if isinstance(plant, str) and plant != "sim":
             raise ValueError(f"env: expected plant 'sim' or a plant object, got {plant!r} "
                              "(the hardware plant is not built yet)")
+        missing = [m for m in PLANT_METHODS if not callable(getattr(plant, m, None))]
+        if not isinstance(plant, str) and missing:
+            raise ValueError(f"env: expected plant 'sim' or a plant object with {', '.join(PLANT_METHODS)}, got "
+                             f"{type(plant).__name__} without {', '.join(missing)}")
         self.task, self.config, self.render_mode = task, config, render_mode
         self.shape_targets = shape_targets
         self.compensate_compression = compensate_compression
@@ -143,7 +149,10 @@ class TendonRobotEnv(gym.Env):
         self.plant = None
         self.observer = None
         n, L, k = config.n_modules, config.pivot_spacing_m, config.tendons.count
-        active = tuple(range(k)) if active_tendons is None else tuple(active_tendons)
+        try:
+            active = tuple(range(k)) if active_tendons is None else tuple(active_tendons)
+        except TypeError:
+            raise ValueError(f"env: expected active tendons as a sequence among 0..{k - 1}, got {active_tendons!r}") from None
         if not active or any(isinstance(i, bool) or not isinstance(i, Integral) or not 0 <= i < k for i in active):
             raise ValueError(f"env: expected active tendons among 0..{k - 1} (integers), got {active_tendons!r}")
         active = tuple(int(i) for i in active)
@@ -210,6 +219,8 @@ class TendonRobotEnv(gym.Env):
 
     # --- the Gymnasium API -------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"env: expected reset options as a dict, got {type(options).__name__}")
         unknown = sorted(set(options or {}) - RESET_OPTIONS[self.task])
         if unknown:
             raise ValueError(f"env: expected reset options among {', '.join(sorted(RESET_OPTIONS[self.task]))}, "

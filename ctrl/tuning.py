@@ -18,6 +18,7 @@ is still opened, without a heartbeat (optuna's journal storage has none).
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import warnings
@@ -114,6 +115,13 @@ def study_storage(study: str, storage: str | None, *, out_dir: str | Path = "run
             from optuna.storages import JournalStorage
             from optuna.storages.journal import JournalFileBackend
 
+            with open(journal, "rb") as f:  # each line one JSON log entry; refused before optuna appends to it
+                for k, line in enumerate(f, start=1):
+                    try:
+                        json.loads(line)
+                    except ValueError:
+                        raise ValueError(f"tune: expected an optuna journal in {journal}, got line {k} that is not "
+                                         "a JSON log entry (it is left as it is)") from None
             return JournalStorage(JournalFileBackend(str(journal))), str(journal), False
         path = out / f"{study}.db"
         storage, where = f"sqlite:///{path.resolve()}", str(path)
@@ -149,17 +157,23 @@ def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/t
 
     backend, where, _ = study_storage(study, storage, out_dir=out_dir, heartbeat_s=heartbeat_s)
     sampler = optuna.samplers.TPESampler(seed=seed + os.getpid())  # workers explore differently
-    opened = optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True,
-                                 sampler=sampler)
+    try:
+        opened = optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True,
+                                     sampler=sampler)
+    except ValueError as err:  # e.g. a journal file that is not one
+        raise ValueError(f"tune: expected a readable study in {where}, got {type(err).__name__}: {err}") from None
+    trials = opened.get_trials(deepcopy=False)
+    inferred = {"controller": next((c for c, name in (("pid", "kp"), ("mpc", "q_mm")) if any(name in t.params
+                                                                                          for t in trials)), None)}
     for key, want in (("controller", controller), ("seconds", seconds)):
         if want is None:
             continue
-        have = opened.user_attrs.get(key)
-        if have is None:
-            opened.set_user_attr(key, want)
-        elif have != want:
+        have = opened.user_attrs.get(key, inferred.get(key))  # a study made before the attributes: its trials
+        if have is not None and have != want:
             raise ValueError(f"tune: study {study!r} ({where}) holds trials of {key} {have!r}, got {want!r}: "
                              "give this run another --study")
+        if key not in opened.user_attrs:
+            opened.set_user_attr(key, want)
     return opened, where
 
 

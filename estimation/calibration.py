@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tdcr.estimation.chain import angle_between
-from tdcr.plants.files import NPZ_MAGIC, read_npz_artifact, require_file, write_atomically
+from tdcr.plants.files import is_npz_artifact, read_npz_artifact, require_file, write_atomically
 
 #: version of the saved robot calibration (docs/calibration.md)
 CALIBRATION_FORMAT_VERSION = 1
@@ -192,7 +192,7 @@ class RobotCalibration:
                 "n_modules": self.n_boards - 1}
         return write_atomically(path, lambda f: np.savez(f, iron_W=self.iron_W, hard_iron_T=self.hard_iron_T,
                                                          alignment=self.alignment, metadata=np.array(json.dumps(meta))),
-                                replaces=NPZ_MAGIC)
+                                replaces=is_npz_artifact(CALIBRATION_KIND))
 
     @classmethod
     def load(cls, path: str | Path, n_boards: int | None = None) -> "RobotCalibration":

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.plants.files import NPZ_MAGIC, read_npz_artifact, require_file, write_atomically
+from tdcr.plants.files import is_npz_artifact, read_npz_artifact, require_file, write_atomically
 
 FORMAT_VERSION = 1
 #: the artifact's "kind" in its metadata (a calibration file is refused as a joint model, and the reverse)
@@ -99,7 +99,7 @@ class JointModel:
         meta = {**self.metadata, "format_version": FORMAT_VERSION, "kind": KIND}
         return write_atomically(path, lambda f: np.savez(f, input_mean=self.input_mean, input_std=self.input_std,
                                                          metadata=np.array(json.dumps(meta)), **arrays),
-                                replaces=NPZ_MAGIC)
+                                replaces=is_npz_artifact(KIND))
 
     @classmethod
     def load(cls, path: str | Path) -> "JointModel":

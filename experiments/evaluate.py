@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.estimation.calibration import RobotCalibration
+from tdcr.estimation.calibration import CALIBRATION_KIND, RobotCalibration
 from tdcr.plants.checks import check_int, check_seconds, check_seed
-from tdcr.plants.files import NPZ_MAGIC, PNG_MAGIC, check_replaceable, output_dir, output_file, write_text_atomically
+from tdcr.plants.files import PNG_MAGIC, check_replaceable, is_npz_artifact, output_dir, output_file, write_text_atomically
 from tdcr.estimation.fused import FusedObserver
 from tdcr.estimation.sim_assets import sim_calibration
 from tdcr.estimation.joint_data import JointDataset
@@ -108,7 +108,7 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         out = output_dir(out_dir, "out")
         outputs = {name: output_file(out / name, "out") for name in ("table.json", "table.md", "calibration.npz",
                                                                      "figure.png")}
-        check_replaceable(outputs["calibration.npz"], NPZ_MAGIC)
+        check_replaceable(outputs["calibration.npz"], is_npz_artifact(CALIBRATION_KIND))
         check_replaceable(outputs["figure.png"], PNG_MAGIC)
     config = config or RobotConfig()
     data = JointDataset.from_rig(collect(config, poses, 3, seed))

@@ -93,7 +93,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
                                    progress=(lambda t: bar.update(round(t, 1) - bar.n)) if bar else None)
     except BaseException as err:
         ended = "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
-        if writer is not None:
+        if writer is not None and writer.count:
             err.add_note(f"the recording so far is in {writer.path}")
         raise
     finally:

@@ -238,6 +238,7 @@ class Item:
     records: list = field(default_factory=list)
     metadata: MetadataRecord | None = None
     damage: Damage | None = None
+    crc: int = 0                 # a chunk's CRC-32 of its records
 
 
 class McapWalk:
@@ -253,6 +254,7 @@ class McapWalk:
         if f.read(len(MAGIC)) != MAGIC:
             raise BadRecord("no MCAP magic at its start")
         self._summary_start = 0
+        self.ends_with_magic = False
         self.finished, self.summary, self.summary_damage = self._read_summary()
 
     # --- the end of the file ---------------------------------------------------------
@@ -263,6 +265,7 @@ class McapWalk:
             return False, None, None
         f.seek(footer_at)
         tail = f.read(_FRAME + _FOOTER_LEN + len(MAGIC))
+        self.ends_with_magic = tail[-len(MAGIC):] == MAGIC  # a closed file, whatever its footer says
         if tail[-len(MAGIC):] != MAGIC or tail[0] != OP_FOOTER or struct.unpack("<Q", tail[1:9])[0] != _FOOTER_LEN:
             return False, None, None
         summary_start, _offsets_start, crc = struct.unpack("<QQI", tail[_FRAME:_FRAME + _FOOTER_LEN])
@@ -350,6 +353,11 @@ class McapWalk:
                 break
             yield Item(pos, "damage", damage=Damage(pos, "corrupt", f"{lost}; the walk resumes at the chunk at byte {nxt}"))
             pos = anchor = nxt
+        else:  # the data ran out after a whole record, with no DataEnd
+            closed = self.finished or self.ends_with_magic
+            yield Item(pos, "damage", damage=Damage(pos, "corrupt" if closed else "truncated",
+                                                    "the file ends before its DataEnd record"
+                                                    + ("" if closed else " (a killed run, or one that died closing)")))
         yield Item(pos, "end")
 
     def _data_end(self, pos: int, content: bytes, crc: int | None) -> Iterator[Item]:
@@ -384,6 +392,9 @@ class McapWalk:
                 return Damage(pos, "corrupt", f"expected a summary record after the data section, got opcode {op:#04x} "
                                               "(every record before it passed its checks)")
             if pos + _FRAME + length > self.size:
+                if self.ends_with_magic:  # the file was closed: a length that runs past its end is damage
+                    return Damage(pos, "corrupt", f"a summary record (opcode {op:#04x}) of {length} bytes runs past "
+                                                  "the end of the file (every record passed its checks)")
                 break
             pos += _FRAME + length
             if op == OP_FOOTER:
@@ -391,6 +402,8 @@ class McapWalk:
                     return Damage(pos, "corrupt", "the footer or the closing magic is damaged (every record passed "
                                                   "its checks)")
                 break
+        if self.ends_with_magic:
+            return Damage(pos, "corrupt", "the summary section or its footer is damaged (every record passed its checks)")
         return Damage(pos, "truncated", "the file ends inside its summary section, before its footer (every record "
                                         "passed its checks)")
 
@@ -402,7 +415,8 @@ class McapWalk:
     def _item(self, pos: int, op: int, content: bytes) -> Item | None:
         """The item of one framed data-section record (None for records without meaning here)."""
         if op == OP_CHUNK:
-            return Item(pos, "chunk", records=parse_chunk(content, pos))
+            records = parse_chunk(content, pos)
+            return Item(pos, "chunk", records=records, crc=struct.unpack_from("<I", content, 24)[0])
         if op == OP_METADATA:
             return Item(pos, "metadata", metadata=parse_metadata(_Cursor(content, pos)))
         if op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):

@@ -36,19 +36,19 @@ class TruthTrack:
     directions_W: np.ndarray
 
     @classmethod
-    def of(cls, truth: list[GroundTruth]) -> "TruthTrack":
+    def of(cls, truth: list[GroundTruth], *, checked: bool = False) -> "TruthTrack":
+        """The track of ``truth`` (each record checked by :func:`check_truth` unless ``checked``)."""
         if not truth:
             raise ValueError("metrics: expected ground truth records, got none (a hardware recording has none)")
+        if not checked:
+            for g in truth:
+                check_truth(g, truth[0])
         t = np.array([g.t_s for g in truth])
         if len(t) > 1 and not np.all(np.diff(t) > 0):
             k = int(np.argmax(np.diff(t) <= 0))
             raise ValueError(f"metrics: expected ground truth in strictly increasing time, got t = {t[k + 1]!r} s "
                              f"after {t[k]!r} s")
-        p, u = np.array([g.backbone_W for g in truth]), np.array([g.joint_dir_W for g in truth])
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(u))):
-            k = int(np.argmax(~(np.all(np.isfinite(p), axis=(1, 2)) & np.all(np.isfinite(u), axis=(1, 2)))))
-            raise ValueError(f"metrics: expected finite ground truth, got NaN or inf at t = {t[k]!r} s")
-        return cls(t, p, u)
+        return cls(t, np.array([g.backbone_W for g in truth]), np.array([g.joint_dir_W for g in truth]))
 
     def at(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pivots and directions at times t_s, linearly interpolated (directions renormalized)."""
@@ -125,6 +125,20 @@ def fit_heading_rad(est_dirs: np.ndarray, true_dirs: np.ndarray) -> float:
     return float(np.arctan2(s, c))
 
 
+def check_truth(g: GroundTruth, first: GroundTruth | None = None) -> None:
+    """Refuse ground truth that cannot be scored against: non-finite, quaternions that are not unit, or another
+    number of bodies than ``first``."""
+    if not (np.all(np.isfinite(g.backbone_W)) and np.all(np.isfinite(g.body_quat_xyzw))):
+        raise ValueError(f"metrics: expected finite ground truth, got NaN or inf at t = {g.t_s!r} s")
+    norms = np.linalg.norm(g.body_quat_xyzw, axis=1)
+    if np.any(np.abs(norms - 1.0) > 0.1):
+        raise ValueError(f"metrics: expected unit body quaternions in the ground truth, got norms "
+                         f"{np.round(norms, 3).tolist()} at t = {g.t_s!r} s")
+    if first is not None and len(g.backbone_W) != len(first.backbone_W):
+        raise ValueError(f"metrics: expected ground truth of {len(first.backbone_W)} bodies throughout, got "
+                         f"{len(g.backbone_W)} at t = {g.t_s!r} s")
+
+
 class TruthPairing:
     """Pairs estimates with the truth at their stamps (plus offsets), in batches, holding a bounded window.
 
@@ -148,8 +162,7 @@ class TruthPairing:
         if not g.t_s > self._t_last:
             raise ValueError(f"metrics: expected ground truth in strictly increasing time, got t = {g.t_s!r} s "
                              f"after {self._t_last!r} s")
-        if not (np.all(np.isfinite(g.backbone_W)) and np.all(np.isfinite(g.body_quat_xyzw))):
-            raise ValueError(f"metrics: expected finite ground truth, got NaN or inf at t = {g.t_s!r} s")
+        check_truth(g, self._truth[0] if self._truth else None)
         self._t_last = g.t_s
         self._truth.append(g)
         self.truths += 1
@@ -186,7 +199,7 @@ class TruthPairing:
         batch, self._pending = self._pending[:ready], self._pending[ready:]
         t = np.array([e.t_s for e in batch])
         self.on_batch(t, np.array([e.backbone_W for e in batch]), np.array([e.directions_W for e in batch]),
-                      TruthTrack.of(list(self._truth)))
+                      TruthTrack.of(list(self._truth), checked=True))
         # later estimates come no earlier than t[-1]: keep the last sample at or before t[-1] + lo
         keep_from = t[-1] + self.lo
         while len(self._truth) > 1 and self._truth[1].t_s <= keep_from:

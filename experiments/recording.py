@@ -186,16 +186,21 @@ def _sealed(meta: dict) -> dict[str, str]:
     return {**values, "crc32": metadata_crc(values)}
 
 
-def _holds_records(fd: int) -> bool:
-    """Whether the (unfinished) file open at ``fd`` holds a chunk that passes its checks."""
+def _partial_refusal(fd: int) -> str | None:
+    """Why the ``.partial`` open at ``fd`` may not be overwritten (None: it is empty, or a recording that holds
+    no record)."""
     size = os.fstat(fd).st_size
     if size == 0:
-        return False
+        return None
     with open(os.dup(fd), "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            return "a file that is not an MCAP recording"
         try:
-            return any(item.kind == "chunk" and item.records for item in McapWalk(f, size).items())
-        except BadRecord:
-            return False  # not even an MCAP header: nothing recorded
+            if any(item.kind == "chunk" and item.records for item in McapWalk(f, size).items()):
+                return "one with records (a killed or failed run; tdcr replay reads it)"
+        except BadRecord:  # pragma: no cover - the magic was read above
+            pass
+    return None
 
 
 def _opened(values: dict[str, str], where: str) -> dict:
@@ -245,19 +250,26 @@ class RecordingWriter:
         if self.path.is_file() and not starts_with(self.path, MCAP_MAGIC):
             raise RecordingError(f"recording: expected to write a new recording or replace one, got {self.path}, an "
                                  "existing file that is not an MCAP recording (it is not replaced)")
-        sealed = _sealed({"format_version": FORMAT_VERSION, **(metadata or {})})  # before any file is made
+        # before any file is made: a description that cannot be written costs nothing
+        sealed = _sealed({"format_version": FORMAT_VERSION, **(metadata or {}),
+                          "channels": {str(k + 1): topic for k, (topic, _) in enumerate(TOPICS.values())}})
         self.partial = partial_path(self.path)
-        fd = os.open(self.partial, os.O_RDWR | os.O_CREAT, 0o644)
+        try:  # never through a link: what it points at is not ours
+            fd = os.open(self.partial, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as err:
+            raise RecordingError(f"recording: expected {self.partial} to be a file of its own to write, got "
+                                 f"{'a symbolic link' if os.path.islink(self.partial) else err.strerror}") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
             raise RecordingError(f"recording: expected {self.path} free to write, got another writer holding "
                                  f"{self.partial}") from None
-        if _holds_records(fd):  # a run that died before it finished: its records are not ours to discard
+        refusal = _partial_refusal(fd)
+        if refusal:  # a run that died before it finished, or someone else's file: not ours to discard
             os.close(fd)
-            raise RecordingError(f"recording: expected no unfinished recording at {self.partial}, got one with "
-                                 "records (a killed or failed run; tdcr replay reads it): move or delete it first")
+            raise RecordingError(f"recording: expected no unfinished recording at {self.partial}, got {refusal}: "
+                                 "move or delete it first")
         os.ftruncate(fd, 0)
         os.lseek(fd, 0, os.SEEK_SET)  # the check above moved the shared offset
         self._file = os.fdopen(fd, "wb")
@@ -269,10 +281,12 @@ class RecordingWriter:
             from mcap_ros2._dynamic import serialize_dynamic
 
             self._channels: dict[type, tuple[int, Any]] = {}
-            for cls, (topic, name) in TOPICS.items():
+            for k, (cls, (topic, name)) in enumerate(TOPICS.items()):
                 datatype, text = msgdef(name)
                 schema_id = self._mcap.register_schema(datatype, "ros2msg", text.encode())
                 channel_id = self._mcap.register_channel(topic, "cdr", schema_id)
+                if channel_id != k + 1:  # pragma: no cover - the mcap writer numbers channels from 1
+                    raise RuntimeError(f"recording: expected channel id {k + 1} for {topic}, got {channel_id}")
                 self._channels[cls] = (channel_id, serialize_dynamic(datatype, text)[datatype])
             self._mcap.add_metadata(META_NAME, sealed)
             self._file.flush()
@@ -315,10 +329,14 @@ class RecordingWriter:
         for r in records:
             self.write(r)
 
-    def close(self, ended: str = "completed") -> Path:
-        """Finish the file (with its end-of-run record), fsync it and rename it onto ``path``."""
+    def close(self, ended: str = "completed") -> Path | None:
+        """Finish the file (with its end-of-run record), fsync it and rename it onto ``path``; a run that ``ended``
+        otherwise than "completed" before writing a record leaves no file (and returns None)."""
         if self.closed:
             return self.path
+        if ended != "completed" and self.count == 0:  # a run that failed before recording anything
+            self._abandon()  # leaves the file at path (a previous run's) as it was
+            return None
         self.closed = True
         try:
             self._mcap.flush()  # the last chunk first: the end-of-run record follows every record
@@ -366,6 +384,7 @@ class ReadReport:
     ended: str | None = None          # "completed", "interrupted", "error: ..." (None: no end record read)
     ignored_topics: set[str] = field(default_factory=set)
     more_damage: int = 0              # damaged places found beyond the first MAX_DAMAGE
+    digest: int = 0                   # CRC-32 over the CRCs of the chunks read, in order (the content read)
 
     def add(self, damage: Damage) -> None:
         """Note one damaged place (the first MAX_DAMAGE are kept, the rest counted)."""
@@ -467,6 +486,8 @@ class RecordingReader:
                 error = RecordingDamaged if item.kind == "damage" else RecordingError
                 raise error(f"recording: {self.path}: expected the '{META_NAME}' metadata record before the first "
                             f"chunk (docs/recording.md), got {found}")
+        channels = self.metadata.get("channels", {})
+        self._metadata_channels = channels if isinstance(channels, dict) else {}
         version = self.metadata.get("format_version")
         if version != FORMAT_VERSION:
             hint = " (format 1 files carry no checksum over their metadata; record them again)" if version == "1" else ""
@@ -488,8 +509,16 @@ class RecordingReader:
         if channel_id in self._decoders:
             return self._decoders[channel_id]
         ch = self._channels.get(channel_id)
-        if ch is None:  # its channel record was in a damaged chunk (and no summary holds it)
-            return _UNKNOWN_CHANNEL
+        if ch is None:  # its channel record was in a damaged chunk and no summary holds it: the metadata's map
+            topic = self._metadata_channels.get(str(channel_id))
+            if topic not in _BY_TOPIC:
+                return _UNKNOWN_CHANNEL
+            cls, name = _BY_TOPIC[topic]
+            datatype, text = msgdef(name)
+            from mcap_ros2._dynamic import generate_dynamic
+
+            self._decoders[channel_id] = (cls, generate_dynamic(datatype, text)[datatype])
+            return self._decoders[channel_id]
         if ch.topic not in _BY_TOPIC:
             self.report.ignored_topics.add(ch.topic)
             self._decoders[channel_id] = None
@@ -540,6 +569,7 @@ class RecordingReader:
             elif item.kind == "metadata" and item.metadata.name == END_NAME:
                 self._end_record(item)
             elif item.kind == "chunk":
+                rep.digest = zlib.crc32(item.crc.to_bytes(4, "little"), rep.digest)
                 repeats = 0
                 for rec in item.records:
                     if not isinstance(rec, MessageRecord):

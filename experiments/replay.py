@@ -16,12 +16,13 @@ from typing import Iterator
 import numpy as np
 
 from tdcr.estimation.estimate import Health
+from tdcr.estimation.inputs import check_round
 from tdcr.estimation.observers import make_observer
 from tdcr.experiments.metrics import StreamingScore
 from tdcr.experiments.recording import RecordingError, RecordingReader
 from tdcr.plants.config_io import ConfigError
 from tdcr.plants.files import require_file
-from tdcr.plants.measurements import AttitudeFrame, GroundTruth
+from tdcr.plants.measurements import AttitudeFrame, GroundTruth, MagRound
 from tdcr.plants.robot import RobotConfig
 
 
@@ -91,6 +92,8 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
                         raise RecordingError(f"recording: {path}: expected attitude frames of {config.n_boards} "
                                              f"boards (its robot_toml), got one of {record.n_boards} at t = {record.t_s} s")
                     frames += 1
+                elif isinstance(record, MagRound):
+                    check_round(record, config.n_boards)  # whichever observer: a round of this robot
                 e = obs.update(record)
                 if e is not None:
                     estimates += 1
@@ -98,7 +101,11 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
                         if flag and np.any(e.health & flag):
                             flags[flag.name] += 1
                     yield e
-            last.update(report=r.report, observer=obs, frames=frames, estimates=estimates, flags=flags)
+            seen = (r.report.digest, r.report.records, [str(d) for d in r.report.damage], frames, estimates)
+            if "seen" in last and last["seen"] != seen:  # the same open file, rewritten in place meanwhile
+                raise RecordingError(f"recording: {path}: expected the same content in both passes of the replay, got "
+                                     "another: the file was rewritten while it was read; replay it again")
+            last.update(report=r.report, observer=obs, frames=frames, estimates=estimates, flags=flags, seen=seen)
 
     scorer = StreamingScore()
     fit = scorer.fit_pass()
@@ -115,6 +122,7 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
         for item in stream():
             errors.truth(item) if isinstance(item, GroundTruth) else errors.estimate(item)
         errors.finish()
+        report, obs = last["report"], last["observer"]
     warnings = []
     out = {"recording": str(path), "observer": observer, **report.as_dict(),
            "attitude_frames": last["frames"], "estimates": last["estimates"], "n_modules": config.n_modules,

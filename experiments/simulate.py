@@ -76,12 +76,12 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
                 last_bar = plant.time_s
     except KeyboardInterrupt as err:
         ended = "interrupted"
-        if writer:
+        if writer and writer.count:
             err.add_note(f"the recording so far ({plant.time_s:.1f} s) is in {writer.path}")
         raise
     except FloatingPointError as err:
         ended = f"error: {err}"
-        if writer:
+        if writer and writer.count:
             err.add_note(f"the recording up to the divergence is in {writer.path}")
         raise
     finally:

@@ -6,7 +6,8 @@ from pathlib import Path
 
 from tdcr.estimation.joint_data import JointDataset
 from tdcr.plants.checks import check_int, check_seed
-from tdcr.plants.files import NPZ_MAGIC, check_replaceable, output_file
+from tdcr.estimation.joint_model import KIND
+from tdcr.plants.files import check_replaceable, is_npz_artifact, output_file
 from tdcr.estimation.joint_model import joint_geometry
 from tdcr.estimation.training import train_joint_model
 from tdcr.plants.robot import RobotConfig
@@ -16,7 +17,7 @@ def run(*, out: str | Path, poses: int = 15000, sessions: int = 5, holdout: int 
         seed: int = 0, csv: str | Path | None = None, config: RobotConfig | None = None, progress: bool = True) -> dict:
     """Collect (or load) rig data, train with the cosine loss, evaluate on the last ``holdout`` whole sessions;
     the artifact is written at exactly ``out``."""
-    out = check_replaceable(output_file(out, "out"), NPZ_MAGIC)  # before the training, not after
+    out = check_replaceable(output_file(out, "out"), is_npz_artifact(KIND))  # before the training, not after
     check_int(epochs, "epochs", 1, 100_000)
     check_int(poses, "poses", 100, 10_000_000)
     check_int(sessions, "sessions", 2, 1000)

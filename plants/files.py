@@ -84,24 +84,26 @@ def starts_with(path: Path, magic: bytes) -> bool:
 
 #: the first bytes of the kinds of file the package writes
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-NPZ_MAGIC = b"PK\x03\x04"
 
 
-def check_replaceable(path: str | Path, magic: bytes | None) -> Path:
-    """``path``, if no file is there or the one there starts with ``magic`` (is of the kind about to replace it)."""
+def check_replaceable(path: str | Path, kind: bytes | Callable[[Path], bool] | None) -> Path:
+    """``path``, if no file is there or the one there is of the kind about to replace it: ``kind`` is the magic it
+    must start with, or a test of the file."""
     path = Path(path)
-    if magic is not None and path.is_file() and not starts_with(path, magic):
+    same = (lambda p: starts_with(p, kind)) if isinstance(kind, bytes) else kind
+    if kind is not None and (path.is_symlink() or path.exists()) and not (path.is_file() and same(path)):
         raise OutputError(f"out: expected a new file or one of the same kind to replace, got {path}, an existing "
                           "file of another kind (it is not replaced)")
     return path
 
 
-def write_atomically(path: str | Path, write: Callable[[BinaryIO], None], *, replaces: bytes | None = None) -> Path:
+def write_atomically(path: str | Path, write: Callable[[BinaryIO], None], *,
+                     replaces: bytes | Callable[[Path], bool] | None = None) -> Path:
     """Call ``write(f)`` on a temporary sibling of ``path`` (opened "wb"), fsync it, then rename it onto ``path``.
 
     The file is written exactly at ``path`` (no suffix is added). On any error the temporary file is
-    removed and ``path`` is left as it was. ``replaces``: the magic an existing file at ``path`` must
-    start with to be replaced (a recording is never overwritten by a model, say).
+    removed and ``path`` is left as it was. ``replaces``: what an existing file at ``path`` must be to be
+    replaced (:func:`check_replaceable`; a recording is never overwritten by a model, say).
     """
     path = check_replaceable(path, replaces)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -154,6 +156,22 @@ def read_npz_artifact(path: Path, what: str, kind: str, version: int, arrays: tu
     if missing:
         raise ValueError(f"{what}: expected arrays {', '.join(arrays)} in {path}, missing {', '.join(missing)}")
     return meta, data
+
+
+def is_npz_artifact(kind: str) -> Callable[[Path], bool]:
+    """A test of a file: an .npz whose metadata names ``kind`` (what :func:`read_npz_artifact` reads)."""
+    def test(path: Path) -> bool:
+        import json
+        import zipfile
+
+        import numpy as np
+
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return json.loads(str(z["metadata"])).get("kind", kind) == kind
+        except (ValueError, OSError, KeyError, AttributeError, zipfile.BadZipFile, EOFError):
+            return False
+    return test
 
 
 def cache_dir() -> Path:

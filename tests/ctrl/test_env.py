@@ -150,3 +150,15 @@ def test_steps_need_a_reset_and_finite_actions_and_the_arguments_are_what_they_s
         TendonRobotEnv(n_modules=2, observer="quaternion", compensate_compression="no")
     with pytest.raises(ValueError, match="hardware plant is not built yet"):
         TendonRobotEnv(n_modules=2, observer="quaternion", plant="hw")  # at once, not at the first reset
+
+
+def test_a_plant_that_is_not_one_is_refused_when_the_env_is_made():
+    for plant in (None, 42, b"sim"):
+        with pytest.raises(ValueError, match="expected plant 'sim' or a plant object"):
+            TendonRobotEnv(n_modules=2, observer="quaternion", plant=plant)
+    env = TendonRobotEnv(n_modules=2, observer="quaternion")
+    for options in (5, "target_height_m"):
+        with pytest.raises(ValueError, match="expected reset options as a dict"):
+            env.reset(seed=0, options=options)
+    with pytest.raises(ValueError, match="as a sequence"):
+        TendonRobotEnv(n_modules=2, observer="quaternion", active_tendons=5)

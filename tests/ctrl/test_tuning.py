@@ -145,7 +145,8 @@ def test_a_killed_workers_trial_is_failed_and_retried(tmp_path):
             study = optuna.load_study(study_name="killed", storage=url)
         except Exception:  # not created yet
             return None
-        return [t for t in study.trials if t.state == optuna.trial.TrialState.RUNNING and "worker_pid" in t.user_attrs]
+        return [t for t in study.trials if t.state == optuna.trial.TrialState.RUNNING and "worker_pid" in t.user_attrs
+                and len(t.params) == 3]  # its gains drawn: the height hold has begun
 
     try:
         (doomed,) = _wait_for(running, 300, "the first worker's trial to run")
@@ -163,6 +164,7 @@ def test_a_killed_workers_trial_is_failed_and_retried(tmp_path):
     assert trials[doomed.number].state == optuna.trial.TrialState.FAIL
     (retry,) = [t for t in trials if t.number != doomed.number]
     assert retry.state == optuna.trial.TrialState.COMPLETE and retry.params == doomed.params
+    assert doomed.params == {"kp": gains.kp, "ki": gains.ki, "kd": gains.kd}
     assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(retry) == doomed.number
     summary = json.loads(rescue.stdout.strip().splitlines()[-1])
     assert summary["trials_in_study"] == 2 and retry.user_attrs["worker_pid"] != victim.pid
@@ -182,3 +184,21 @@ def test_a_study_is_for_one_controller_and_one_trial_length_and_a_plain_name(tmp
             open_study(bad, None, out_dir=tmp_path)
     with pytest.raises(ValueError, match="expected a study storage that can be opened"):
         open_study("x", f"sqlite:///{tmp_path}/no/such/dir/x.db")
+
+
+def test_a_study_made_before_its_attributes_is_known_by_its_trials(tmp_path):
+    import optuna
+
+    from tdcr.ctrl.tuning import open_study
+
+    url = f"sqlite:///{tmp_path / 'legacy.db'}"
+    old = optuna.create_study(study_name="legacy", storage=url)
+    old.add_trial(optuna.trial.create_trial(params={"kp": 5.0}, distributions={
+        "kp": optuna.distributions.FloatDistribution(1.0, 10.0)}, value=3.0))
+    with pytest.raises(ValueError, match="holds trials of controller 'pid', got 'mpc'"):
+        open_study("legacy", url, controller="mpc", seconds=40.0)
+    opened, _ = open_study("legacy", url, controller="pid", seconds=40.0)
+    assert opened.user_attrs["controller"] == "pid"
+    (tmp_path / "broken.journal").write_text("garbage")
+    with pytest.raises(ValueError, match="broken.journal"):
+        open_study("broken", None, out_dir=tmp_path)

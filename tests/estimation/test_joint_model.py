@@ -128,3 +128,23 @@ def test_training_needs_both_sides_of_the_split_and_an_epoch(rig_data):
         train_joint_model(rig_data, holdout_sessions=[99], epochs=1)
     with pytest.raises(ValueError, match="expected at least 1 epoch, got 0"):
         train_joint_model(rig_data, holdout_sessions=[3], epochs=0)
+
+
+def test_an_artifact_never_replaces_a_file_of_another_kind(trained, tmp_path):
+    import zipfile
+
+    from tdcr.estimation.calibration import RobotCalibration
+    from tdcr.plants.files import OutputError
+
+    model, _ = trained
+    cal_path = RobotCalibration(np.tile(np.eye(3), (4, 1, 1)), np.zeros((4, 3)), np.tile(np.eye(3), (4, 1, 1))).save(
+        tmp_path / "cal.npz")
+    with zipfile.ZipFile(tmp_path / "thesis.zip", "w") as z:
+        z.writestr("thesis.txt", "years of work")
+    for other in (cal_path, tmp_path / "thesis.zip"):
+        before = other.read_bytes()
+        with pytest.raises(OutputError, match="an existing file of another kind"):
+            model.save(other)
+        assert other.read_bytes() == before
+    model.save(tmp_path / "jm.npz")
+    model.save(tmp_path / "jm.npz")  # its own kind: replaced

@@ -163,3 +163,13 @@ def test_records_whose_arrays_do_not_agree_are_refused():
         SpoolState(0.0, np.zeros(4), np.zeros(3), np.zeros(4), np.ones(4, bool), np.zeros(4))
     with pytest.raises(ValueError, match=r"expected body_quat_xyzw of shape \(3, 4\)"):
         GroundTruth(0.0, np.zeros((3, 3)), np.zeros((2, 4)), np.zeros(4))
+
+
+def test_truth_of_another_body_count_or_without_unit_quaternions_is_refused_with_its_stamp():
+    truth, est = truth_and_estimates(frames=20)
+    g = truth[7]
+    fewer = GroundTruth(g.t_s, g.backbone_W[:-1], g.body_quat_xyzw[:-1], g.tendon_tension_N)
+    zero = GroundTruth(g.t_s, g.backbone_W, np.zeros_like(g.body_quat_xyzw), g.tendon_tension_N)
+    for bad, match in ((fewer, "of 5 bodies throughout, got 4 at t = 0.42"), (zero, "expected unit body quaternions")):
+        with pytest.raises(ValueError, match=match):
+            score(est, truth[:7] + [bad] + truth[8:])

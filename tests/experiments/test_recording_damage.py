@@ -357,3 +357,81 @@ def test_no_writer_replaces_a_file_of_another_kind(tmp_path, recording):
     with pytest.raises(OutputError, match="an existing file of another kind"):
         cal.save(kept)
     assert kept.read_bytes() == data and notes.read_text() == "my notes"
+
+
+def test_a_partial_path_that_is_a_link_or_another_kind_of_file_is_never_written_through(tmp_path):
+    precious = tmp_path / "precious.txt"
+    precious.write_text("precious")
+    (tmp_path / "sym.mcap.partial").symlink_to(precious)
+    with pytest.raises(RecordingError, match="got a symbolic link"):
+        RecordingWriter(tmp_path / "sym.mcap")
+    (tmp_path / "notes.mcap.partial").write_text("my notes")
+    with pytest.raises(RecordingError, match="a file that is not an MCAP recording"):
+        RecordingWriter(tmp_path / "notes.mcap")
+    assert precious.read_text() == "precious" and (tmp_path / "notes.mcap.partial").read_text() == "my notes"
+
+
+def test_a_run_that_fails_before_its_first_record_leaves_the_previous_recording(tmp_path, recording):
+    path, records, data, _ = recording
+    good = tmp_path / "good.mcap"
+    good.write_bytes(data)
+    for failure in (RuntimeError("x"), KeyboardInterrupt()):
+        with pytest.raises(type(failure)):
+            with RecordingWriter(good, {"s": "ok"}):
+                raise failure
+        assert good.read_bytes() == data and not (tmp_path / "good.mcap.partial").exists()
+
+
+def test_replay_refuses_a_file_rewritten_in_place_between_its_passes(tmp_path, recording, monkeypatch):
+    from tdcr.experiments import replay
+
+    path, records, data, _ = recording
+    victim = tmp_path / "victim.mcap"
+    victim.write_bytes(data)
+    plant = SimPlant(seed=11)
+    other = tmp_path / "other.mcap"
+    with RecordingWriter(other, {"robot_toml": rec_mod.read_recording(path).metadata["robot_toml"]}) as w:
+        w.write_all(plant.run_until(1.4) + wind(plant, 2, 1.4, 2.0))
+
+    class Rewriting(replay.StreamingScore):
+        def error_pass(self):
+            with open(victim, "r+b") as f:  # the same inode, other bytes
+                f.write(other.read_bytes())
+            return super().error_pass()
+
+    monkeypatch.setattr(replay, "StreamingScore", Rewriting)
+    with pytest.raises(RecordingError, match="expected the same content in both passes"):
+        replay.run(recording=victim)
+
+
+def test_a_run_that_died_closing_and_a_damaged_footer_are_told_apart(tmp_path, recording):
+    path, records, data, chunks = recording
+    data_end = _summary_start(data) - 13
+    with RecordingReader(_cut(tmp_path, data, data_end)) as r:  # after tdcr_end, before DataEnd
+        assert len(list(r)) == len(records)
+        assert r.report.truncated and not r.report.corrupt and r.report.ended == "completed"
+    footer_len = len(data) - 8 - 20 - 8  # the footer record's length field
+    d = bytearray(data)
+    d[footer_len] ^= 0xFF
+    with RecordingReader(_write(tmp_path, d)) as r:
+        assert len(list(r)) == len(records)
+        assert r.report.corrupt and not r.report.truncated
+
+
+def test_lost_channel_records_are_recovered_from_the_sealed_metadata(tmp_path, recording):
+    path, records, data, chunks = recording
+    bad = _damaged(tmp_path, data, chunks[0] + 60, _summary_start(data) + 30)  # the first chunk and the summary
+    with RecordingReader(bad) as r:
+        seqs = _check_subset(r, records)
+        rep = r.report
+    assert rep.corrupt and seqs and seqs[-1] == len(records) - 1 and seqs[0] > 0
+
+
+def _cut(tmp_path, data, at):
+    return _write(tmp_path, data[:at])
+
+
+def _write(tmp_path, data):
+    path = tmp_path / "w.mcap"
+    path.write_bytes(bytes(data))
+    return path
