@@ -102,7 +102,8 @@ def _driver_url(url: str) -> str:
 
 
 def study_storage(study: str, storage: str | None, *, out_dir: str | Path = "runs/tune", heartbeat_s: int = HEARTBEAT_S):
-    """(optuna storage, where, heartbeat on?): a database URL, else the local SQLite file (or an older journal)."""
+    """(optuna storage, where): a database URL, else the local SQLite file (or an older journal, which has no
+    heartbeat)."""
     from optuna.exceptions import ExperimentalWarning
     from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
@@ -122,7 +123,7 @@ def study_storage(study: str, storage: str | None, *, out_dir: str | Path = "run
                     except ValueError:
                         raise ValueError(f"tune: expected an optuna journal in {journal}, got line {k} that is not "
                                          "a JSON log entry (it is left as it is)") from None
-            return JournalStorage(JournalFileBackend(str(journal))), str(journal), False
+            return JournalStorage(JournalFileBackend(str(journal))), str(journal)
         path = out / f"{study}.db"
         storage, where = f"sqlite:///{path.resolve()}", str(path)
     elif "://" not in storage:
@@ -143,7 +144,7 @@ def study_storage(study: str, storage: str | None, *, out_dir: str | Path = "run
         first = str(err).strip().splitlines()[0] if str(err).strip() else ""
         raise ValueError(f"tune: expected a study storage that can be opened, got {where}: "
                          f"{type(err).__name__}: {first}") from None
-    return rdb, where, True
+    return rdb, where
 
 
 def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/tune", seed: int = 0,
@@ -155,7 +156,7 @@ def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/t
     """
     import optuna
 
-    backend, where, _ = study_storage(study, storage, out_dir=out_dir, heartbeat_s=heartbeat_s)
+    backend, where = study_storage(study, storage, out_dir=out_dir, heartbeat_s=heartbeat_s)
     sampler = optuna.samplers.TPESampler(seed=seed + os.getpid())  # workers explore differently
     try:
         opened = optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True,

@@ -226,7 +226,6 @@ class Summary:
     chunk_offsets: list[int] = field(default_factory=list)
     schemas: dict[int, SchemaRecord] = field(default_factory=dict)
     channels: dict[int, ChannelRecord] = field(default_factory=dict)
-    message_count: int | None = None
 
 
 @dataclass
@@ -292,8 +291,6 @@ class McapWalk:
                 elif op == OP_CHUNK_INDEX:
                     c.u64(), c.u64()
                     summary.chunk_offsets.append(c.u64())
-                elif op == OP_STATISTICS:
-                    summary.message_count = c.u64()
         except BadRecord as err:
             return True, None, Damage(summary_start, "corrupt", f"the summary section does not parse ({err})")
         self._summary_start = summary_start  # trusted only now: the data section ends where the summary starts

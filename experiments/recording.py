@@ -21,6 +21,7 @@ Stamps are whole microseconds of the master clock, so seconds survive the round 
 from __future__ import annotations
 
 import fcntl
+import functools
 import json
 import os
 import zlib
@@ -216,6 +217,16 @@ def _opened(values: dict[str, str], where: str) -> dict:
         raise RecordingError(f"recording: {where}: expected JSON values, got {err}") from None
 
 
+@functools.lru_cache(maxsize=None)
+def _codec(topic: str, *, decode: bool) -> tuple[type, Any]:
+    """(record class, CDR decoder or encoder) of one of our topics, from the package's own definition (built once)."""
+    from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
+
+    cls, name = _BY_TOPIC[topic]
+    datatype, text = msgdef(name)
+    return cls, (generate_dynamic if decode else serialize_dynamic)(datatype, text)[datatype]
+
+
 def partial_path(path: Path) -> Path:
     """Where a recording is written until it is closed: ``<path>.partial``."""
     return path.with_name(path.name + ".partial")
@@ -278,8 +289,6 @@ class RecordingWriter:
             self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
                                     enable_crcs=True, enable_data_crcs=True)
             self._mcap.start(profile="ros2", library="tdcr-loop")
-            from mcap_ros2._dynamic import serialize_dynamic
-
             self._channels: dict[type, tuple[int, Any]] = {}
             for k, (cls, (topic, name)) in enumerate(TOPICS.items()):
                 datatype, text = msgdef(name)
@@ -287,7 +296,7 @@ class RecordingWriter:
                 channel_id = self._mcap.register_channel(topic, "cdr", schema_id)
                 if channel_id != k + 1:  # pragma: no cover - the mcap writer numbers channels from 1
                     raise RuntimeError(f"recording: expected channel id {k + 1} for {topic}, got {channel_id}")
-                self._channels[cls] = (channel_id, serialize_dynamic(datatype, text)[datatype])
+                self._channels[cls] = (channel_id, _codec(topic, decode=False)[1])
             self._mcap.add_metadata(META_NAME, sealed)
             self._file.flush()
         except OSError as err:
@@ -513,18 +522,13 @@ class RecordingReader:
             topic = self._metadata_channels.get(str(channel_id))
             if topic not in _BY_TOPIC:
                 return _UNKNOWN_CHANNEL
-            cls, name = _BY_TOPIC[topic]
-            datatype, text = msgdef(name)
-            from mcap_ros2._dynamic import generate_dynamic
-
-            self._decoders[channel_id] = (cls, generate_dynamic(datatype, text)[datatype])
+            self._decoders[channel_id] = _codec(topic, decode=True)
             return self._decoders[channel_id]
         if ch.topic not in _BY_TOPIC:
             self.report.ignored_topics.add(ch.topic)
             self._decoders[channel_id] = None
             return None
-        cls, name = _BY_TOPIC[ch.topic]
-        datatype, text = msgdef(name)
+        datatype, text = msgdef(_BY_TOPIC[ch.topic][1])
         schema = self._schemas.get(ch.schema_id)
         if schema is None:
             raise RecordingError(f"recording: {self.path}: channel {ch.topic} names schema {ch.schema_id}, "
@@ -538,9 +542,7 @@ class RecordingReader:
         if schema.data != text.encode():
             raise RecordingError(f"recording: {self.path}: schema {datatype!r}: expected the definition of "
                                  "docs/recording.md, got a different one (fields, types or order differ)")
-        from mcap_ros2._dynamic import generate_dynamic
-
-        self._decoders[channel_id] = (cls, generate_dynamic(datatype, text)[datatype])
+        self._decoders[channel_id] = _codec(ch.topic, decode=True)
         return self._decoders[channel_id]
 
     def _record(self, msg: MessageRecord) -> Record | None:

@@ -11,6 +11,7 @@ scalar-last (x, y, z, w), as the BNO086 reports them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Union
 
@@ -27,14 +28,14 @@ def _readonly(*arrays: np.ndarray) -> None:
 
 def _shapes(record: str, t_s: float, **arrays: tuple[np.ndarray, tuple]) -> None:
     """Refuse a record whose arrays do not have the shapes they must share (``None`` in a shape: any length),
-    or whose stamp is not a finite number."""
-    if not isinstance(t_s, (int, float, np.floating)) or not np.isfinite(t_s):
+    or whose stamp is not a finite number. (Every record the plants emit passes here: kept cheap.)"""
+    if not (isinstance(t_s, (int, float, np.floating)) and math.isfinite(t_s)):
         raise ValueError(f"{record}: expected a finite stamp in s, got {t_s!r}")
     for name, (a, shape) in arrays.items():
-        a = np.asarray(a)
-        if a.ndim != len(shape) or any(want is not None and got != want for got, want in zip(a.shape, shape)):
+        got = np.shape(a)
+        if got != shape and (len(got) != len(shape) or any(w is not None and g != w for g, w in zip(got, shape))):
             want = str(tuple("k" if w is None else w for w in shape)).replace("'", "")
-            raise ValueError(f"{record} at t = {t_s} s: expected {name} of shape {want}, got {a.shape}")
+            raise ValueError(f"{record} at t = {t_s} s: expected {name} of shape {want}, got {got}")
 
 
 @dataclass(frozen=True, eq=False)
