@@ -20,7 +20,7 @@ from tdcr.estimation.chain import angle_between
 from tdcr.plants.files import is_npz_artifact, read_npz_artifact, require_file, write_atomically
 
 #: version of the saved robot calibration (docs/calibration.md)
-CALIBRATION_FORMAT_VERSION = 1
+CALIBRATION_FORMAT_VERSION = 2
 #: the file's "kind" in its metadata (a joint model is refused as a calibration, and the reverse)
 CALIBRATION_KIND = "robot_calibration"
 
@@ -87,9 +87,36 @@ def parent_frame_targets(Q_parent: np.ndarray, u_q: np.ndarray, dpsi_rad: float 
     return np.einsum("kji,kj->ki", np.asarray(Q_parent, dtype=float), v)   # Q^T v per pair
 
 
+@dataclass(frozen=True)
+class AlignmentFit:
+    """One joint's window fit: A (3, 3), the heading-origin offset dpsi (rad), the RMS angle after the fit (rad),
+    and the fit's conditioning: the standard deviation of each fitted parameter (rad; A's rotation vector,
+    then dpsi when fitted), from the residuals' Jacobian at the solution (the prior included), and
+    ``fix_std_rad``, what that uncertainty makes of a fix at the window's own poses."""
+
+    A: np.ndarray
+    dpsi_rad: float
+    rms_rad: float
+    param_std_rad: np.ndarray
+    pulses: int
+    fix_std_rad: float = 0.0
+
+    @property
+    def worst_std_deg(self) -> float:
+        return float(np.degrees(np.max(self.param_std_rad))) if len(self.param_std_rad) else 0.0
+
+
 def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, *, W: np.ndarray | None = None,
                   A: np.ndarray | None = None, fit_heading: bool = False,
                   prior_A_rad: float = np.radians(5.0)) -> tuple[np.ndarray, float, float]:
+    """A_i, dpsi and the RMS angle (rad) of :func:`fit_alignment_report` (its conditioning dropped)."""
+    fit = fit_alignment_report(model, dB_S, Q_parent, u_q, W=W, A=A, fit_heading=fit_heading, prior_A_rad=prior_A_rad)
+    return fit.A, fit.dpsi_rad, fit.rms_rad
+
+
+def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, *, W: np.ndarray | None = None,
+                         A: np.ndarray | None = None, fit_heading: bool = False,
+                         prior_A_rad: float = np.radians(5.0), loss: str = "soft_l1") -> AlignmentFit:
     """A_i and/or the heading-origin offset psi_i - psi_{i-1} from one joint's initialization-window pulses.
 
     Minimizes the angle between M_e f(A W dB) and the child's direction in the
@@ -106,6 +133,9 @@ def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
       the receiver about its axis and a heading offset move the fix alike; the
       prior |A| ~ ``prior_A_rad`` (mounting errors are small) gives that part to the offset.
 
+    Whenever A is fitted the prior holds it where the window cannot see it: a joint that hardly bends
+    in the window leaves A's turn about its axis to the prior (a few degrees), not to the noise.
+
     Parameters
     ----------
     model : a JointModel
@@ -114,9 +144,13 @@ def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
     u_q : (k, 3) the child's quaternion direction at each pulse
     W : the receiver's iron correction (identity if None)
 
+    loss : scipy's robust loss on the angular residuals ("soft_l1": a pulse that a stray field or a
+        contact bent weighs like its angle only up to ~3 deg, then less; "linear": plain least squares)
+
     Returns
     -------
-    A (3, 3), dpsi = psi_i - psi_{i-1} (rad) and the RMS angle after the fit (rad).
+    An :class:`AlignmentFit`: A (3, 3), dpsi = psi_i - psi_{i-1} (rad), the RMS angle after the fit
+    (rad) and the parameters' standard deviations.
     """
     from scipy.optimize import least_squares
 
@@ -143,14 +177,25 @@ def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
     def residual(p: np.ndarray) -> np.ndarray:
         s, c = sin_cos(p)
         r = np.where(c > 0, s, 2.0 - s)  # sin of the angle, monotone past 90 deg
-        return np.concatenate([r, prior_weight * p[:3]]) if fit_A and fit_heading else r
+        return np.concatenate([r, prior_weight * p[:3]]) if fit_A else r
 
     starts = [np.zeros(3 * fit_A)]
     if fit_heading:  # the offset is arbitrary: start from every 45 deg, keep the best
         starts = [np.concatenate([starts[0], [d]]) for d in np.radians(np.arange(-180, 180, 45))]
-    best = min((least_squares(residual, p0, method="lm") for p0 in starts), key=lambda sol: sol.cost)
+    scale = np.radians(3.0)
+    kw = {"method": "lm"} if loss == "linear" else {"method": "trf", "loss": loss, "f_scale": scale}
+    best = min((least_squares(residual, p0, **kw) for p0 in starts), key=lambda sol: sol.cost)
     A_fit, dpsi = unpack(best.x)
-    return A_fit, float(np.angle(np.exp(1j * dpsi))), alignment_rms(model, dB_S, Q_parent, u_q, A_fit, W=W, dpsi_rad=dpsi)
+    rms = alignment_rms(model, dB_S, Q_parent, u_q, A_fit, W=W, dpsi_rad=dpsi)
+    J = np.asarray(best.jac, dtype=float)
+    dof = max(1, len(x) - len(best.x))
+    s2 = float(np.sum(residual(best.x)[: len(x)] ** 2)) / dof
+    cov = np.linalg.pinv(J.T @ J) * s2
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # the fix's own uncertainty at the window's poses: the parameters' covariance through the data rows
+    J_data = J[: len(x)]
+    fix_std = float(np.sqrt(max(np.mean(np.einsum("ki,ij,kj->k", J_data, cov, J_data)), 0.0)))
+    return AlignmentFit(A_fit, float(np.angle(np.exp(1j * dpsi))), rms, std, len(x), fix_std)
 
 
 def alignment_rms(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, A: np.ndarray, *,
@@ -163,24 +208,50 @@ def alignment_rms(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
 
 @dataclass(frozen=True)
 class RobotCalibration:
-    """One robot's saved calibration (docs/calibration.md): per board W_i, the hard-iron offset and A_i.
+    """One robot's saved calibration (docs/calibration.md), every part made from recordings (``tdcr calibrate``).
 
-    ``alignment`` (n_boards, 3, 3) is A_i between board frames (:func:`fit_alignment`), so it holds
-    across power cycles; the heading origins and q^0 are per session and are not saved.
+    Per robot: ``iron_W`` (n_boards, 3, 3), ``hard_iron_T`` (n_boards, 3) and ``alignment``
+    (n_boards, 3, 3), A_i between board frames (:func:`fit_alignment`), so it holds across power
+    cycles. Per power-up, when the window was recorded in the same power-up as the trials:
+    ``q0_xyzw`` (n_boards, 4) and ``heading_origins_rad`` (n_boards,), so those trials are fused
+    from their first frame. The filter's own parameters, measured on the window:
+    ``sigma_m_rad`` (one fix's direction noise), ``sigma_b_rad_per_sqrt_s`` (the chain's drift
+    density) and ``p0_rad2`` (the initial variance, from the alignment's residuals); and
+    ``axial_stiffness_N_per_m`` from a loaded session. A part that was not measured is None.
     """
 
     iron_W: np.ndarray          # (n_boards, 3, 3)
     hard_iron_T: np.ndarray     # (n_boards, 3)
     alignment: np.ndarray       # (n_boards, 3, 3)
     metadata: dict = field(default_factory=dict)
+    q0_xyzw: np.ndarray | None = None             # (n_boards, 4), this power-up's straight reference
+    heading_origins_rad: np.ndarray | None = None  # (n_boards,), this power-up's origins relative to the base
+    sigma_m_rad: float | None = None
+    sigma_b_rad_per_sqrt_s: float | None = None
+    p0_rad2: float | None = None
+    axial_stiffness_N_per_m: float | None = None
 
     def __post_init__(self) -> None:
         n = len(self.iron_W)
-        for name, arr, shape in (("iron_W", self.iron_W, (n, 3, 3)), ("hard_iron_T", self.hard_iron_T, (n, 3)),
-                                 ("alignment", self.alignment, (n, 3, 3))):
+        arrays = [("iron_W", self.iron_W, (n, 3, 3)), ("hard_iron_T", self.hard_iron_T, (n, 3)),
+                  ("alignment", self.alignment, (n, 3, 3))]
+        if self.q0_xyzw is not None:
+            arrays.append(("q0_xyzw", self.q0_xyzw, (n, 4)))
+        if self.heading_origins_rad is not None:
+            arrays.append(("heading_origins_rad", self.heading_origins_rad, (n,)))
+        for name, arr, shape in arrays:
             a = np.asarray(arr)
             if a.shape != shape or not np.all(np.isfinite(a)):
                 raise ValueError(f"calibration: expected finite {name} of shape {shape}, got {a.shape}")
+        if self.q0_xyzw is not None and not np.allclose(np.linalg.norm(self.q0_xyzw, axis=1), 1.0, atol=1e-6):
+            raise ValueError("calibration: expected unit quaternions in q0_xyzw, got some of another length")
+        for name in ("sigma_m_rad", "sigma_b_rad_per_sqrt_s", "p0_rad2", "axial_stiffness_N_per_m"):
+            v = getattr(self, name)
+            if v is not None and not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"calibration: expected {name} > 0 (or not given), got {v!r}")
+
+    #: the scalar parameters, saved in the metadata
+    PARAMETERS = ("sigma_m_rad", "sigma_b_rad_per_sqrt_s", "p0_rad2", "axial_stiffness_N_per_m")
 
     @property
     def n_boards(self) -> int:
@@ -189,9 +260,14 @@ class RobotCalibration:
     def save(self, path: str | Path) -> Path:
         """Write the calibration at exactly ``path`` (atomically)."""
         meta = {**self.metadata, "format_version": CALIBRATION_FORMAT_VERSION, "kind": CALIBRATION_KIND,
-                "n_modules": self.n_boards - 1}
-        return write_atomically(path, lambda f: np.savez(f, iron_W=self.iron_W, hard_iron_T=self.hard_iron_T,
-                                                         alignment=self.alignment, metadata=np.array(json.dumps(meta))),
+                "n_modules": self.n_boards - 1,
+                "parameters": {k: (None if getattr(self, k) is None else float(getattr(self, k))) for k in self.PARAMETERS}}
+        arrays = {"iron_W": self.iron_W, "hard_iron_T": self.hard_iron_T, "alignment": self.alignment}
+        if self.q0_xyzw is not None:
+            arrays["q0_xyzw"] = self.q0_xyzw
+        if self.heading_origins_rad is not None:
+            arrays["heading_origins_rad"] = self.heading_origins_rad
+        return write_atomically(path, lambda f: np.savez(f, **arrays, metadata=np.array(json.dumps(meta))),
                                 replaces=is_npz_artifact(CALIBRATION_KIND))
 
     @classmethod
@@ -199,8 +275,16 @@ class RobotCalibration:
         """Read a saved calibration; with ``n_boards`` also check that it is for a robot of that size."""
         path = require_file(path, "calibration", "an .npz file written by tdcr evaluate or RobotCalibration.save")
         meta, z = read_npz_artifact(path, "calibration", CALIBRATION_KIND, CALIBRATION_FORMAT_VERSION,
-                                    ("iron_W", "hard_iron_T", "alignment"))
-        cal = cls(z["iron_W"], z["hard_iron_T"], z["alignment"], meta)
+                                    ("iron_W", "hard_iron_T", "alignment"), optional=("q0_xyzw", "heading_origins_rad"),
+                                    accept_versions=(1,))
+        params = meta.get("parameters") or {}
+        if not isinstance(params, dict):
+            raise ValueError(f"calibration: expected a parameters table in {path}'s metadata, got {params!r}")
+        try:
+            cal = cls(z["iron_W"], z["hard_iron_T"], z["alignment"], meta, z.get("q0_xyzw"), z.get("heading_origins_rad"),
+                      **{k: params.get(k) for k in cls.PARAMETERS})
+        except ValueError as err:
+            raise ValueError(f"{err} (in {path})") from None
         if n_boards is not None:
             cal.check_robot(n_boards, f" in {path}")
         return cal

@@ -29,7 +29,7 @@ from collections import deque
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from tdcr.estimation.calibration import about_z, alignment_rms, fit_alignment
+from tdcr.estimation.calibration import AlignmentFit, about_z, alignment_rms, fit_alignment_report
 from tdcr.estimation.chain import backbone_points, tip_height_m
 from tdcr.estimation.coil_field import CoilFieldExtractor, CoilPulse
 from tdcr.estimation.eskf import SegmentFilterBank
@@ -85,7 +85,8 @@ class FusedObserver:
     def __init__(self, n_boards: int, pivot_spacing_m: float, model: JointModel, *, iron: np.ndarray | None = None,
                  parent: str = "quaternion", init_s: float = 45.0, sigma_b: float = SIGMA_B_RAD_PER_SQRT_S,
                  sigma_m: float = SIGMA_M_RAD, alignment: np.ndarray | None = None, headings: str = "auto",
-                 update: str = "tangent", compression=None, on_fix=None) -> None:
+                 update: str = "tangent", compression=None, on_fix=None, q0_xyzw: np.ndarray | None = None,
+                 heading_origins_rad: np.ndarray | None = None, p0_rad2: float = P0_RAD2) -> None:
         if parent not in ("fused", "quaternion"):
             raise ValueError(f"fused observer: expected parent 'fused' or 'quaternion', got {parent!r}")
         if headings not in ("auto", "fit", "shared"):
@@ -106,23 +107,57 @@ class FusedObserver:
         if self.saved_alignment is not None and self.saved_alignment.shape != (n_boards, 3, 3):
             raise ValueError(f"fused observer: expected alignments of shape {(n_boards, 3, 3)}, "
                              f"got {self.saved_alignment.shape}")
+        self.saved_q0 = None if q0_xyzw is None else np.asarray(q0_xyzw, dtype=float)
+        self.saved_headings = None if heading_origins_rad is None else np.asarray(heading_origins_rad, dtype=float)
+        if self.saved_headings is not None and (self.saved_alignment is None or self.saved_q0 is None):
+            raise ValueError("fused observer: expected heading origins together with the alignment and q^0 of the "
+                             "same calibration, got heading origins alone")
+        if self.saved_headings is not None and self.saved_headings.shape != (n_boards,):
+            raise ValueError(f"fused observer: expected heading origins of shape {(n_boards,)}, "
+                             f"got {self.saved_headings.shape}")
         self.init_s = init_s
-        self.sigma_b, self.sigma_m = sigma_b, sigma_m
+        self.sigma_b, self.sigma_m, self.p0 = sigma_b, sigma_m, p0_rad2
         self.reset()
+
+    @classmethod
+    def from_calibration(cls, n_boards: int, pivot_spacing_m: float, model: JointModel, calibration, *,
+                         same_power_up: bool = False, **kwargs) -> "FusedObserver":
+        """An observer with a saved calibration's W_i, A_i and measured noise densities.
+
+        ``same_power_up``: the trial was recorded in the power-up of the calibration's window, so its q^0 and
+        heading origins hold and the trial is fused from its first frame (docs/calibration.md).
+        """
+        calibration.check_robot(n_boards)
+        opts = {"iron": calibration.iron_W, "alignment": calibration.alignment}
+        for key, value in (("sigma_m", calibration.sigma_m_rad), ("sigma_b", calibration.sigma_b_rad_per_sqrt_s),
+                           ("p0_rad2", calibration.p0_rad2)):
+            if value is not None:
+                opts[key] = value
+        if same_power_up:
+            if calibration.q0_xyzw is None or calibration.heading_origins_rad is None:
+                raise ValueError("fused observer: expected a calibration with q^0 and heading origins for a trial in "
+                                 "its power-up, got one without (calibrate from an initialization-window recording)")
+            opts["q0_xyzw"], opts["heading_origins_rad"] = calibration.q0_xyzw, calibration.heading_origins_rad
+        return cls(n_boards, pivot_spacing_m, model, **{**opts, **kwargs})
 
     def reset(self) -> None:
         n = self.n_boards - 1
-        self.chain = QuaternionObserver(self.n_boards, self.L)
+        self.chain = QuaternionObserver(self.n_boards, self.L, q0_xyzw=self.saved_q0)
         self.coil = CoilFieldExtractor(self.n_boards)
-        self.filters = SegmentFilterBank(n, self.sigma_b, self.sigma_m, p0=P0_RAD2, update=self.update_mode)
+        self.filters = SegmentFilterBank(n, self.sigma_b, self.sigma_m, p0=self.p0, update=self.update_mode)
         saved = self.saved_alignment
         self.align = np.tile(np.eye(3), (self.n_boards, 1, 1)) if saved is None else saved.copy()
         self.heading = np.zeros(self.n_boards)  # psi_i relative to the base, rad
         self.headings_found: str | None = None
         self.alignment_rms_rad = np.full(self.n_boards, np.nan)
-        self._pairs: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [[] for _ in range(self.n_boards)]
-        # a saved alignment with shared headings leaves nothing to fit
-        self._aligned = saved is not None and self.headings == "shared"
+        self.alignment_fits: list[AlignmentFit | None] = [None] * self.n_boards
+        self.window_pairs: list[list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]] = []
+        self._pairs: list[list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]] = [[] for _ in range(self.n_boards)]
+        # a saved alignment with shared headings, or with this power-up's origins, leaves nothing to fit
+        self._aligned = saved is not None and (self.headings == "shared" or self.saved_headings is not None)
+        if self.saved_headings is not None:
+            self.heading = self.saved_headings.copy()
+            self.headings_found = "calibration"
         self._t_start: float | None = None
         self._t_last: float | None = None
         self._u_q: np.ndarray | None = None
@@ -153,7 +188,7 @@ class FusedObserver:
         u_q = self._u_q[i - 1]
         R_par = self._parent_rotation(i)
         if not self._aligned:
-            self._pairs[i].append((pulse.dB_S, R_par.as_matrix(), u_q))  # headings not yet removed: raw
+            self._pairs[i].append((pulse.dB_S, R_par.as_matrix(), u_q, pulse.t_s))  # headings not yet removed: raw
             return
         v = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
         u_m = R_par.apply(v)
@@ -179,13 +214,25 @@ class FusedObserver:
         else:
             chosen = self._fit_chain(fit_heading=self.headings != "shared")
             self.headings_found = "shared" if self.headings == "shared" else "apart"
-        self.align, self.heading, self.alignment_rms_rad = chosen
+        self.align, self.heading, self.alignment_rms_rad, self.alignment_fits = chosen
+        self.window_pairs = self._pairs
         self._pairs = [[] for _ in range(self.n_boards)]
         self._aligned = True
 
-    def _fit_chain(self, fit_heading: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A_i, psi_i and the fit's RMS angle of every board from the window's pulses."""
+    @property
+    def window_pulses(self) -> list[int]:
+        """Pulses collected so far per board (0 for the base) while the window is open."""
+        return [len(p) for p in self._pairs]
+
+    def finish_window(self) -> None:
+        """End the initialization window now (fit A_i and the heading origins from the pulses so far)."""
+        if not self._aligned:
+            self._fit_alignments()
+
+    def _fit_chain(self, fit_heading: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[AlignmentFit | None]]:
+        """A_i, psi_i, the fit's RMS angle of every board and each joint's fit, from the window's pulses."""
         align, heading, rms = self.align.copy(), np.zeros(self.n_boards), np.full(self.n_boards, np.nan)
+        fits: list[AlignmentFit | None] = [None] * self.n_boards
         for i in range(1, self.n_boards):
             pairs = self._pairs[i]
             if len(pairs) < 3:
@@ -195,11 +242,13 @@ class FusedObserver:
             saved = None if self.saved_alignment is None else self.saved_alignment[i]
             if saved is not None and not fit_heading:  # nothing to fit: how well the saved A explains the window
                 align[i], dpsi, rms[i] = saved, 0.0, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i])
+                fits[i] = AlignmentFit(saved, 0.0, rms[i], np.zeros(0), len(dB))
             else:
-                align[i], dpsi, rms[i] = fit_alignment(self.model, dB, R_par, u_q, W=self.iron[i], A=saved,
-                                                       fit_heading=fit_heading)
+                fits[i] = fit_alignment_report(self.model, dB, R_par, u_q, W=self.iron[i], A=saved,
+                                               fit_heading=fit_heading)
+                align[i], dpsi, rms[i] = fits[i].A, fits[i].dpsi_rad, fits[i].rms_rad
             heading[i] = heading[i - 1] + dpsi
-        return align, heading, rms
+        return align, heading, rms, fits
 
     # --- the observer protocol -------------------------------------------
     def update(self, record: Record) -> Estimate | None:

@@ -33,7 +33,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from tdcr.experiments.simulate import run
 
     summary = run(scenario=args.scenario, seconds=args.seconds, seed=args.seed, out=args.out,
-                  config=_robot(args), progress=not args.json and sys.stderr.isatty() or args.progress,
+                  config=_robot(args), robot_seed=args.robot_seed, progress=not args.json and sys.stderr.isatty() or args.progress,
                   plot=not args.no_plot)
     _print_summary(summary, args.json)
     return 0
@@ -54,6 +54,33 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if summary["truncated"]:
         print(f"tdcr replay: warning: {args.recording} is truncated ({'; '.join(summary['damage'])}): "
               "a killed run, read up to its last complete chunk", file=sys.stderr)
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from tdcr.experiments.calibrate import run
+
+    summary = run(iron=args.iron, window=args.window, joint_model=args.joint_model, out=args.out,
+                  config=_robot(args) if args.robot else None, headings=args.headings, field_uT=args.field_uT,
+                  strict=not args.lenient)
+    summary.pop("_calibration")
+    if args.json:
+        print(json.dumps(_finite(summary), allow_nan=False))
+    else:
+        q = summary.pop("quality")
+        print("iron session (per board): readings used / turning, sphere coverage, RMS residual")
+        for b in q["iron"]:
+            print(f"  board {b['board']}: {b['used']} / {b['readings']}, {b['coverage_pct']:.0f} %, {b['rms_uT']:.2f} uT")
+        c = q["capture"]
+        print(f"q^0 capture: {c['frames']} frames, max rate {c['max_rate_rad_s']:.3f} rad/s, "
+              f"spread {c['max_spread_deg']:.2f} deg, max tilt {c['max_tilt_deg']:.1f} deg (board {c['tilted_board']})")
+        print(f"alignment (per joint, headings {q['headings']}): pulses, RMS angle, parameter std, fix std, heading origin")
+        for j in q["window"]:
+            print(f"  joint {j['joint']}: {j['pulses']}, {j['rms_deg']:.2f} deg, {j['param_std_deg']:.2f} deg, "
+                  f"{j['fix_std_deg']:.2f} deg, {j['heading_origin_deg']:+.2f} deg")
+        _print_summary({k: v for k, v in summary.items() if k != "warnings"}, False)
+    for warning in summary["warnings"]:
+        print(f"tdcr calibrate: warning: {warning}", file=sys.stderr)
     return 0
 
 
@@ -156,7 +183,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from tdcr.estimation.observers import VARIANTS
-    from tdcr.plants.sim.scenarios import DRIFT_NAMES, NAMES
+    from tdcr.plants.sim.scenarios import ALL_NAMES
 
     p = argparse.ArgumentParser(prog="tdcr", description="Closed-loop control of a magnetic-inertial sensing TDCR.")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -164,9 +191,12 @@ def build_parser() -> argparse.ArgumentParser:
     robot = arg_input_file("a RobotConfig TOML file")
 
     s = sub.add_parser("simulate", help="run a scenario on the simulated robot; write a recording and a plot")
-    s.add_argument("--scenario", choices=NAMES + DRIFT_NAMES, default="3d-curl")
+    s.add_argument("--scenario", choices=ALL_NAMES, default="3d-curl",
+                   help="a trial, a drift recording, or a calibration session (iron-session: 90 s; init-window: 46 s)")
     s.add_argument("--seconds", type=arg_seconds(), default=20.0)
     s.add_argument("--seed", type=seed, default=0)
+    s.add_argument("--robot-seed", type=seed, help="which simulated robot (its manufacturing spread; default: from "
+                                                    "--seed): record a robot's sessions and trials with one")
     s.add_argument("--out", type=arg_output_file(".mcap"), default="runs/run.mcap",
                    help="recording path (.mcap); the plot goes beside it (.png)")
     s.add_argument("--robot", type=robot, help="RobotConfig TOML file (defaults: the paper's robot)")
@@ -213,6 +243,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--robot", type=robot, help="RobotConfig TOML file")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_cmd_evaluate)
+
+    c = sub.add_parser("calibrate", help="a robot's calibration (W_i, A_i, q^0, heading origins, noise densities) "
+                                         "from an iron-session and an initialization-window recording")
+    c.add_argument("--iron", required=True, type=arg_input_file("an iron-session recording (.mcap)"),
+                   help="each board turned by hand through many attitudes, coils off (tdcr simulate --scenario iron-session)")
+    c.add_argument("--window", required=True, type=arg_input_file("an initialization-window recording (.mcap)"),
+                   help="hanging still and straight, then bends in many directions with the coils pulsing "
+                        "(tdcr simulate --scenario init-window)")
+    c.add_argument("--joint-model", required=True, type=arg_input_file("a joint model artifact (.npz)"))
+    c.add_argument("--out", type=arg_output_file(), default="calibration.npz", help="the calibration (.npz)")
+    c.add_argument("--robot", type=robot, help="RobotConfig TOML file (default: the window recording's)")
+    c.add_argument("--headings", default="auto", choices=("auto", "shared", "fit"),
+                   help="the boards' heading origins: one for all, one per board, or whichever explains the window")
+    c.add_argument("--field-uT", type=arg_real(1.0, 200.0, unit="uT"), help="the site's Earth field (default: the robot's)")
+    c.add_argument("--lenient", action="store_true", help="warn instead of refusing a poor window")
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=_cmd_calibrate)
 
     h = sub.add_parser("height-hold", help="the paper's closed-loop height hold: 40 mm, a 500 g load at 24 s")
     h.add_argument("--controller", default="pid", choices=("pid", "mpc"))

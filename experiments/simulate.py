@@ -24,20 +24,25 @@ def max_bend_rad(truth: GroundTruth) -> float:
 
 
 def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = None,
-        config: RobotConfig | None = None, progress: bool = True, plot: bool = True) -> dict:
+        config: RobotConfig | None = None, progress: bool = True, plot: bool = True,
+        robot_seed: int | None = None) -> dict:
     """Simulate ``scenario`` for ``seconds`` and write its recording (MCAP) and a plot (PNG).
 
+    ``robot_seed``: which simulated robot (its manufacturing spread; default: drawn from ``seed``).
+    Record a robot's calibration sessions and its trials with one ``robot_seed``.
     Returns the run summary (units in the key names).
     """
     check_seconds(seconds)
     seed = check_seed(seed)
+    if robot_seed is not None:
+        robot_seed = check_seed(robot_seed, "robot_seed")
     config = config or RobotConfig()
     sc = scenarios.build(scenario, config, seed)
-    plant = sc.make_plant(config, seed)
+    plant = sc.make_plant(config, seed, robot_seed=robot_seed)
     L = config.pivot_spacing_m
     out_path = output_file(out, "out", suffix=".mcap") if out is not None else None
     png = plot_path(out_path) if plot and out_path is not None else None
-    writer = RecordingWriter(out_path, {"scenario": scenario, "seed": seed, "seconds": seconds,
+    writer = RecordingWriter(out_path, {"scenario": scenario, "seed": seed, "seconds": seconds, "robot_seed": robot_seed,
                                         "robot_toml": config.to_toml(), "source": "sim",
                                         "timestep_s": TIMESTEP_S}) if out_path else None
     counts = {"frames": 0, "mag_rounds": 0, "spool_states": 0, "truth": 0}
@@ -92,7 +97,8 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
             if ended != "completed" and png is not None:
                 png.unlink(missing_ok=True)  # the figure of the recording this run replaced
     wall = time.perf_counter() - wall0
-    tip_xyz_a = np.array(tip_xyz)
+    tip_xyz_a = np.array(tip_xyz).reshape(-1, 3)
+    has_truth = len(tip_h) > 0
     summary = {
         "scenario": scenario,
         "seed": seed,
@@ -103,12 +109,16 @@ def run(*, scenario: str, seconds: float, seed: int, out: str | Path | None = No
         "attitude_frames": counts["frames"],
         "frame_rate_hz": round(counts["frames"] / plant.time_s, 3),
         "mag_rounds": counts["mag_rounds"],
-        "tip_height_max_mm": round(1e3 * max(tip_h), 2),
-        "tip_travel_max_mm": round(1e3 * float(np.max(np.linalg.norm(tip_xyz_a - tip_xyz_a[0], axis=1))), 2),
-        "joint_bend_max_deg": round(float(np.degrees(max(bends))), 2),
-        "tendon_tension_max_N": round(float(np.max(tension)), 3),
+        "tip_height_max_mm": round(1e3 * max(tip_h), 2) if has_truth else None,
+        "tip_travel_max_mm": (round(1e3 * float(np.max(np.linalg.norm(tip_xyz_a - tip_xyz_a[0], axis=1))), 2)
+                              if has_truth else None),
+        "joint_bend_max_deg": round(float(np.degrees(max(bends))), 2) if has_truth else None,
+        "tendon_tension_max_N": round(float(np.max(tension)), 3) if has_truth else None,
         "recording": str(out_path) if out_path else None,
     }
+    if png is not None and not has_truth:  # a calibration session (the boards in a hand): no robot to draw
+        png.unlink(missing_ok=True)
+        png = None
     if png is not None:
         from tdcr.experiments.plots import plot_run
         plot_run(png, np.array(times), np.array(tip_h), tip_xyz_a, np.array(tension), snapshots,

@@ -124,8 +124,10 @@ def write_text_atomically(path: str | Path, text: str) -> Path:
     return write_atomically(path, lambda f: f.write(text.encode()))
 
 
-def read_npz_artifact(path: Path, what: str, kind: str, version: int, arrays: tuple[str, ...]):
-    """(metadata, {name: array}) of an .npz artifact whose JSON ``metadata`` names ``kind`` and ``version``.
+def read_npz_artifact(path: Path, what: str, kind: str, version: int, arrays: tuple[str, ...], *,
+                      optional: tuple[str, ...] = (), accept_versions: tuple[int, ...] = ()):
+    """(metadata, {name: array}) of an .npz artifact whose JSON ``metadata`` names ``kind`` and ``version``
+    (or one of the older ``accept_versions``); ``optional`` arrays may be missing, other extra arrays are refused.
 
     Files written before artifacts carried a kind are accepted when they hold the expected arrays.
     Anything else (not an .npz, another kind, another version, missing arrays) is a ValueError naming
@@ -150,11 +152,16 @@ def read_npz_artifact(path: Path, what: str, kind: str, version: int, arrays: tu
     found_kind = meta.get("kind", kind)
     if found_kind != kind:
         raise ValueError(f"{what}: expected a file of kind {kind!r}, got {found_kind!r} in {path}")
-    if meta.get("format_version") != version:
-        raise ValueError(f"{what}: expected format version {version}, got {meta.get('format_version')!r} in {path}")
+    if meta.get("format_version") != version and meta.get("format_version") not in accept_versions:
+        versions = " or ".join(str(v) for v in (version, *accept_versions))
+        raise ValueError(f"{what}: expected format version {versions}, got {meta.get('format_version')!r} in {path}")
     missing = [a for a in arrays if a not in data]
     if missing:
         raise ValueError(f"{what}: expected arrays {', '.join(arrays)} in {path}, missing {', '.join(missing)}")
+    extra = sorted(set(data) - set(arrays) - set(optional))
+    if extra and optional:
+        raise ValueError(f"{what}: expected arrays among {', '.join(arrays + optional)} in {path}, "
+                         f"got also {', '.join(extra)}")
     return meta, data
 
 

@@ -27,7 +27,7 @@ from tdcr.plants.sim.imu import GameRotationVector
 from tdcr.plants.sim.magnetometer import MagnetometerBank
 from tdcr.plants.sim.model import Box
 from tdcr.plants.sim.spool import SpoolBank
-from tdcr.plants.sim.spread import sample_spread
+from tdcr.plants.sim.spread import robot_spread_seed, sample_spread
 
 #: servo gear ratio of the XM540-W270: the rotor magnet turns this much faster than the spool
 MOTOR_GEAR_RATIO = 272.5
@@ -91,7 +91,7 @@ class SimPlant:
         cfg = self.config
         spread_seed, noise_seed, power_up_seed = np.random.SeedSequence(self.seed).spawn(3)
         if self.robot_seed is not None:
-            spread_seed = np.random.SeedSequence([self.robot_seed, 1])
+            spread_seed = robot_spread_seed(self.robot_seed)
         # the heading origins belong to this power-up of the boards, not to the robot
         self.spread = sample_spread(cfg, np.random.default_rng(spread_seed), np.random.default_rng(power_up_seed))
         self.rng = np.random.default_rng(noise_seed)

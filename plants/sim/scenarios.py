@@ -11,6 +11,12 @@ and the paper's two drift recordings (Drift and Hysteresis):
 * ``cyclic``: one tendon, pull-release cycles of half a spool turn, 10 s each.
 * ``hold``: one tendon curls the robot in 5 s and holds it there.
 
+and the two calibration sessions (docs/calibration.md), ordinary recordings that ``tdcr calibrate`` reads:
+
+* ``iron-session``: the boards turned by hand in the Earth field, coils off (``plants/sim/iron_rig.py``).
+* ``init-window``: hanging still and straight for q^0, then eight bends in eight directions (each
+  tendon alone, then each adjacent pair together), ~5 s each, with the coils pulsing.
+
 A scenario builds its plant and then drives it once per attitude frame, as
 the paper's operator did: the active spool tracks
 p*(t) = p_0 + A/2 [1 - cos(2 pi t / T)] on its encoder (the paper's cyclic
@@ -26,6 +32,7 @@ import numpy as np
 
 from tdcr.plants.measurements import Record, SpoolState
 from tdcr.plants.robot import RobotConfig
+from tdcr.plants.sim.iron_rig import IronSession
 from tdcr.plants.sim.model import Box
 from tdcr.plants.sim.plant import HandForce, SimPlant
 
@@ -33,6 +40,13 @@ NAMES = ("2d-curl", "2d-obstacle", "3d-curl", "3d-hand")
 #: the paper's drift recordings (no ground truth there): 50 pull-release cycles of half a spool turn, 10 s each;
 #: one curled configuration held still
 DRIFT_NAMES = ("cyclic", "hold")
+#: the calibration sessions
+SESSION_NAMES = ("iron-session", "init-window")
+#: every scenario by name
+ALL_NAMES = NAMES + DRIFT_NAMES + SESSION_NAMES
+#: the initialization window: still this long (q^0), then each stroke this long
+WINDOW_STILL_S = 3.0
+WINDOW_STROKE_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -59,6 +73,63 @@ class CurlProgram:
             return 0.0
         tau = t_s - self.start_s
         return 0.5 * self.amplitude_rad * (2 * np.pi / self.period_s) * np.sin(2 * np.pi * tau / self.period_s)
+
+
+class WindowProgram:
+    """The initialization window's bends: each stroke pulls its tendons by A/2 [1 - cos(2 pi tau / T)] from where
+    their spools were at the stroke's start and pays their antagonists out by as much (all servos on, as an
+    operator drives the pairs mirrored); the chain is straight again at each stroke's end."""
+
+    def __init__(self, strokes: tuple[tuple[int, ...], ...], amplitude_rad: tuple[float, ...],
+                 still_s: float = WINDOW_STILL_S, stroke_s: float = WINDOW_STROKE_S) -> None:
+        if len(amplitude_rad) != len(strokes):
+            raise ValueError(f"window: expected one amplitude per stroke ({len(strokes)}), got {len(amplitude_rad)}")
+        self.strokes, self.amplitude_rad, self.still_s, self.stroke_s = strokes, amplitude_rad, still_s, stroke_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._stroke = -1
+        self._start_rad: np.ndarray | None = None
+
+    @property
+    def seconds(self) -> float:
+        return self.still_s + len(self.strokes) * self.stroke_s
+
+    def stroke_at(self, t_s: float) -> int:
+        """The stroke under way at t (-1 while still or after the last)."""
+        k = int(np.floor((t_s - self.still_s) / self.stroke_s))
+        return k if t_s >= self.still_s and k < len(self.strokes) else -1
+
+    def drive(self, plant, t_s: float, spool_position_rad: np.ndarray) -> None:
+        n = plant.config.tendons.count
+        k = self.stroke_at(t_s)
+        if k != self._stroke:
+            self._stroke, self._start_rad = k, np.array(spool_position_rad, dtype=float)
+            plant.set_torque_enabled(np.ones(n, dtype=bool))
+        v = np.zeros(n)
+        if k >= 0:
+            tau = t_s - self.still_s - k * self.stroke_s
+            w, a = 2 * np.pi / self.stroke_s, self.amplitude_rad[k]
+            sign = np.zeros(n)
+            for i in self.strokes[k]:
+                sign[i], sign[(i + n // 2) % n] = 1.0, -1.0
+            target = self._start_rad + sign * 0.5 * a * (1.0 - np.cos(w * tau))
+            v = sign * 0.5 * a * w * np.sin(w * tau) + 4.0 * (target - spool_position_rad)
+        plant.command(v)
+
+
+@dataclass(frozen=True)
+class IronSessionScenario:
+    """The iron session: no physics of the chain, the boards in a hand (``plants/sim/iron_rig.py``)."""
+
+    name: str = "iron-session"
+
+    def make_plant(self, config: RobotConfig, seed: int, robot_seed: int | None = None, **kwargs) -> IronSession:
+        return IronSession(config, seed=seed, robot_seed=robot_seed, **kwargs)
+
+    def frames(self, plant: IronSession, until_s: float) -> Iterator[list[Record]]:
+        while plant.time_s < until_s:
+            yield plant.next_frame()
 
 
 @dataclass(frozen=True)
@@ -95,6 +166,7 @@ class Scenario:
     obstacles: tuple[Box, ...]
     curl: CurlProgram | None
     hand: HandProgram | None
+    window: WindowProgram | None = None
 
     def make_plant(self, config: RobotConfig, seed: int, **kwargs) -> SimPlant:
         plant = SimPlant(config, seed=seed, planar=self.planar, obstacles=self.obstacles, **kwargs)
@@ -108,6 +180,8 @@ class Scenario:
             enabled[self.curl.tendon] = True
         else:
             enabled = np.zeros(n, dtype=bool)
+        if self.window is not None:
+            self.window.reset()
         plant.set_torque_enabled(enabled)
 
     def frames(self, plant: SimPlant, until_s: float) -> Iterator[list[Record]]:
@@ -125,6 +199,9 @@ class Scenario:
         """Set the commands for the next frame from the encoder reading (called every frame)."""
         n = plant.config.tendons.count
         v = np.zeros(n)
+        if self.window is not None:
+            self.window.drive(plant, t_s, spool_position_rad)
+            return
         if self.curl is not None:
             c = self.curl
             err = c.target_rad(t_s) - spool_position_rad[c.tendon]
@@ -134,9 +211,9 @@ class Scenario:
             plant.set_hand(self.hand.hand_at(t_s))
 
 
-def build(name: str, config: RobotConfig, seed: int) -> Scenario:
+def build(name: str, config: RobotConfig, seed: int) -> Scenario | IronSessionScenario:
     """The scenario ``name`` for this robot, its free parameters drawn from ``seed``."""
-    every = NAMES + DRIFT_NAMES
+    every = ALL_NAMES
     if name not in every:
         raise ValueError(f"scenario: expected one of {', '.join(every)}, got {name!r}")
     rng = np.random.default_rng(np.random.SeedSequence([seed, every.index(name)]))
@@ -152,6 +229,14 @@ def build(name: str, config: RobotConfig, seed: int) -> Scenario:
             x = side * float(rng.uniform(0.055, 0.07))
             obstacles = (Box((x + side * 0.04, 0.0, -0.6 * N * L), (0.04, 0.08, 0.3 * N * L)),)
         return Scenario(name, True, obstacles, curl, None)
+    if name == "iron-session":
+        return IronSessionScenario()
+    if name == "init-window":
+        k = config.tendons.count
+        strokes = tuple((i,) for i in range(k)) + tuple((i, (i + 1) % k) for i in range(k))
+        # two tendons together bend ~1.4x as far: the pairs pull 0.7 of a single stroke
+        amplitude = tuple(float(0.6 * full * (1.0 if len(st) == 1 else 0.7)) for st in strokes)
+        return Scenario(name, False, (), None, None, WindowProgram(strokes, amplitude))
     if name in DRIFT_NAMES:
         tendon = int(rng.integers(0, config.tendons.count))
         # half a spool turn (the paper), or the stroke that bends every joint ~20 deg if that is shorter

@@ -44,6 +44,16 @@ def _small_rotations(rng: np.random.Generator, n: int, tilt_std: float, yaw_std:
     return Rotation.from_rotvec(rv)
 
 
+def robot_spread_seed(robot_seed: int) -> np.random.SeedSequence:
+    """The seed of one physical robot's spread (the one place this formula lives)."""
+    return np.random.SeedSequence([int(robot_seed), 1])
+
+
+def robot_spread(config: RobotConfig, robot_seed: int, session_rng: np.random.Generator | None = None) -> BoardSpread:
+    """The spread of simulated robot ``robot_seed`` (its heading origins from ``session_rng`` when given)."""
+    return sample_spread(config, np.random.default_rng(robot_spread_seed(robot_seed)), session_rng)
+
+
 def sample_spread(config: RobotConfig, rng: np.random.Generator,
                   session_rng: np.random.Generator | None = None) -> BoardSpread:
     """Draw one robot's spread; switches in ``config.realism`` zero their part.

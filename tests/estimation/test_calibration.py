@@ -94,7 +94,7 @@ def test_saved_calibration_round_trips_and_rejects_bad_files(tmp_path):
     back = RobotCalibration.load(cal.save(tmp_path / "cal.npz"), n_boards=4)
     np.testing.assert_array_equal(back.iron_W, cal.iron_W)
     np.testing.assert_array_equal(back.hard_iron_T, cal.hard_iron_T)
-    assert back.metadata["robot"] == "test" and back.metadata["format_version"] == 1
+    assert back.metadata["robot"] == "test" and back.metadata["format_version"] == 2
     with pytest.raises(ValueError, match=r"expected one for this robot's 8 modules \(9 boards\), got one for 3 modules"):
         RobotCalibration.load(tmp_path / "cal.npz", n_boards=9)
     with pytest.raises(FileNotFoundError, match="calibration: expected an .npz"):
