@@ -9,12 +9,12 @@ import numpy as np
 
 def mpc_height_solve(quick: bool = False) -> list[dict]:
     """The height MPC closed around the 9-module simulated robot's fused estimate: solve time per step."""
-    from tdcr.ctrl.env import TendonRobotEnv
     from tdcr.ctrl.mpc import HeightMPC
+    from tdcr.experiments.sim_robot import height_hold_env, sim_identified_model
 
-    env = TendonRobotEnv("height", n_modules=9, active_tendons=(0,), target_height_m=0.040)
+    env = height_hold_env(0, n_modules=9, target_height_m=0.040)
     obs, _ = env.reset(seed=0)
-    mpc = HeightMPC(env.config, tendon=0, target_m=0.040)
+    mpc = HeightMPC(env.config, tendon=0, target_m=0.040, height_map=sim_identified_model(env.config).height_map)
     steps = 150 if quick else 600
     act_ms = []
     for k in range(steps):
@@ -78,8 +78,10 @@ def mpc_shape_solve(quick: bool = False) -> list[dict]:
     import tdcr.ctrl  # noqa: F401
     from tdcr.ctrl.mpc import ShapeMPC
 
+    from tdcr.experiments.sim_robot import sim_identified_model
+
     env = gym.make("tdcr/ShapeHold-v0")
-    mpc = ShapeMPC(env.unwrapped.config)
+    mpc = ShapeMPC(env.unwrapped.config, bend_map=sim_identified_model(env.unwrapped.config).bend_map)
     times: list[float] = []
     steps: list[float] = []
     for episode in range(1 if quick else 3):

@@ -26,10 +26,10 @@ def rss_mb() -> float:
 
 def _env_loop_growth_mb(seconds: float) -> tuple[float, int]:
     """A PID height hold on the 8-module simulated robot through the fused observer for ``seconds`` of env time."""
-    from tdcr.ctrl.env import TendonRobotEnv
     from tdcr.ctrl.pid import HeightPID
+    from tdcr.experiments.sim_robot import height_hold_env
 
-    env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,), target_height_m=0.040)
+    env = height_hold_env(0, n_modules=8, target_height_m=0.040)
     obs, _ = env.reset(seed=0)
     pid = HeightPID(tendon=0)
     pid.reset()
@@ -45,7 +45,7 @@ def _env_loop_growth_mb(seconds: float) -> tuple[float, int]:
 def _replay_growth_mb(seconds: float) -> tuple[float, float]:
     """A simulated static hold of ``seconds`` replayed through the fused observer (two streaming passes)."""
     from tdcr.experiments import replay
-    from tdcr.estimation.sim_assets import sim_joint_model
+    from tdcr.experiments.sim_robot import sim_joint_model
     from tdcr.experiments.recording import RecordingWriter
     from tdcr.plants.robot import RobotConfig
     from tdcr.plants.sim import scenarios

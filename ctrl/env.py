@@ -4,18 +4,25 @@ One step is one attitude frame (about 60 ms): the action's spool velocities
 go to the plant, the frame's records go through the observer, and the
 observation is the observer's output (backbone points, joint directions,
 tip height), the spool positions relative to the trial's reference and the
-task's target. The simulator's ground truth never enters the observation; it
-is in ``info`` (sim only), keys prefixed ``true_``.
+task's target. The env sees only what a real robot produces (the boundary,
+DESIGN.md): the plant comes by name from ``plants.factory.make_plant`` and the
+observer is built from files made from records (a joint model, a calibration,
+an identified model). Ground truth reaches the env through one path,
+``_truth_for_info``, and leaves it only in ``info`` (sim only), keys prefixed
+``true_``, for scoring.
 
 ``reset`` runs the paper's trial start: the observer captures q^0 while the
 robot hangs straight (its first 0.5 s), then ``settle_s`` at zero command;
 the median spool position over the settle is the reference (spool_rad = 0
 there, and the PID never unwinds past it).
 
-Safety (``terminated``): a joint estimated pressed into its stop (past its
-bend limit by STOP_MARGIN_DEG) for longer than ``limit_hold_s``, a tendon over ``max_tension_N`` (sim: the physics; a real
-plant reports its own faults), or a plant fault. Time limits come from the
-TimeLimit wrapper (``max_episode_steps`` at registration).
+Safety (``terminated``), from measurements only: a joint estimated pressed into
+its stop (past its bend limit by STOP_MARGIN_DEG) for longer than
+``limit_hold_s``; a tendon whose tension, from its servo's Present Current
+(T = I k_t / r_spool, smoothed over ~0.1 s), exceeds ``max_tension_N``; or a plant fault. In sim the
+true tension is checked beside it, only to report in ``info`` whether the
+measured limit fired in time (``true_tension_N``, ``true_over_tension_unflagged_s``).
+Time limits come from the TimeLimit wrapper (``max_episode_steps`` at registration).
 """
 
 from __future__ import annotations
@@ -30,21 +37,22 @@ from gymnasium.error import ResetNeeded
 from scipy.spatial.transform import Rotation
 
 from tdcr.estimation.chain import joint_bends_rad
-from tdcr.estimation.compression import LinkCompression
+from tdcr.estimation.compression import LinkCompression, tension_from_current_N
 from tdcr.estimation.estimate import Estimate
 from tdcr.plants.checks import check_real, check_seed
+from tdcr.plants.factory import PLANT_KINDS, PLANT_METHODS, make_plant
 from tdcr.plants.measurements import GroundTruth, SpoolState
 from tdcr.plants.robot import RobotConfig
 
 TASKS = ("height", "shape")
 #: what ``reset(options=...)`` takes, per task
 RESET_OPTIONS = {"height": {"target_height_m"}, "shape": {"target_backbone_m"}}
-#: what a plant object must offer the env (the SimPlant interface)
-PLANT_METHODS = ("reset", "next_frame", "command", "set_torque_enabled")
 #: the reward's error scale: an error of this size costs 1 per step
 REWARD_SCALE_M = 0.010
 #: a joint this far past its bend limit is pressed into its stop
 STOP_MARGIN_DEG = 2.5
+#: exponential smoothing of the servos' Present Current per reading (the measured tension limit)
+CURRENT_SMOOTHING = 0.2
 #: the observation's clock saturates here (a day)
 MAX_TIME_S = 86400.0
 
@@ -84,11 +92,14 @@ class TendonRobotEnv(gym.Env):
     task : "height" or "shape"
     config : the robot (default: the paper's, with ``n_modules`` if given)
     n_modules : shorthand for a robot of that many modules (the height-hold demo used 8)
-    plant : "sim" (default) or a plant object with the SimPlant interface
+    plant : a plant kind for ``plants.factory.make_plant`` ("sim", default) or a plant object with its methods
     observer : an observer variant name ("fused" by default) or an observer object
-    joint_model, calibration : the fused observer's assets (default: made once for the sim and cached)
+    joint_model, calibration : the fused and magnetic observers' files (objects or paths): a joint model and a
+        calibration made by ``tdcr calibrate``. ``gym.make("tdcr/HeightHold-v0")`` makes both for the simulated
+        robot (``tdcr.experiments.sim_robot``); a TendonRobotEnv built directly needs them given.
+    model : an identified model (``tdcr identify``; object or path), for the shape task's reachable targets
     target_height_m : the height task's target (None: drawn per episode in [10, 60] mm)
-    robot_seed : the simulated robot's manufacturing spread (fixed across episodes)
+    robot : which robot the plant factory builds (sim: its manufacturing spread; fixed across episodes)
     active_tendons : the servos with torque on (None: all); the others are torque-off, their tendons
         pay out freely and their entries of the action are ignored. The height task uses one tendon,
         chosen before the trial (the paper); holding an antagonist would buckle the chain into a zig-zag.
@@ -103,8 +114,8 @@ class TendonRobotEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 16}
 
     def __init__(self, task: str = "height", *, config: RobotConfig | None = None, n_modules: int | None = None,
-                 plant: Any = "sim", observer: Any = "fused", joint_model=None, calibration=None,
-                 target_height_m: float | None = 0.040, robot_seed: int = 0, settle_s: float = 2.0,
+                 plant: Any = "sim", observer: Any = "fused", joint_model=None, calibration=None, model=None,
+                 target_height_m: float | None = 0.040, robot: int = 0, settle_s: float = 2.0,
                  limit_hold_s: float = 5.0, max_tension_N: float = 40.0, active_tendons: tuple[int, ...] | None = None,
                  render_mode: str | None = None, record_sink=None, shape_targets: str = "reachable",
                  compensate_compression: bool = True) -> None:
@@ -125,14 +136,15 @@ class TendonRobotEnv(gym.Env):
         _check_number("limit_hold_s", limit_hold_s, 0.0, MAX_TIME_S, "s", lo_open=True)
         _check_number("max_tension_N", max_tension_N, 0.0, 1e6, "N", lo_open=True)
         try:
-            check_seed(robot_seed, "robot_seed")
+            check_seed(robot, "robot")
         except ValueError as err:
             raise ValueError(f"env: {err}") from None
         if not isinstance(compensate_compression, bool):
             raise ValueError(f"env: compensate_compression: expected True or False, got {compensate_compression!r}")
-        if isinstance(plant, str) and plant != "sim":
-            raise ValueError(f"env: expected plant 'sim' or a plant object, got {plant!r} "
-                             "(the hardware plant is not built yet)")
+        if isinstance(plant, str) and plant not in PLANT_KINDS:
+            raise ValueError(f"env: expected plant one of {', '.join(PLANT_KINDS)} or a plant object, got {plant!r}")
+        if plant == "hardware":
+            make_plant(plant, config)  # refused at once, naming what is missing
         missing = [m for m in PLANT_METHODS if not callable(getattr(plant, m, None))]
         if not isinstance(plant, str) and missing:
             raise ValueError(f"env: expected plant 'sim' or a plant object with {', '.join(PLANT_METHODS)}, got "
@@ -140,12 +152,11 @@ class TendonRobotEnv(gym.Env):
         self.task, self.config, self.render_mode = task, config, render_mode
         self.shape_targets = shape_targets
         self.compensate_compression = compensate_compression
-        self.robot_seed, self.settle_s = robot_seed, settle_s
+        self.robot, self.settle_s = robot, settle_s
         self.limit_hold_s, self.max_tension_N = limit_hold_s, max_tension_N
         self.fixed_target_m = target_height_m
         self._plant_spec, self._observer_spec = plant, observer
         self.record_sink = record_sink
-        self._joint_model, self._calibration = joint_model, calibration
         self.plant = None
         self.observer = None
         n, L, k = config.n_modules, config.pivot_spacing_m, config.tendons.count
@@ -173,15 +184,45 @@ class TendonRobotEnv(gym.Env):
         else:
             obs["target_backbone_m"] = spaces.Box(-reach, reach, shape=(n + 1, 3), dtype=np.float32)
         self.observation_space = spaces.Dict(obs)
+        self._joint_model, self._calibration, self._model = self._load_files(joint_model, calibration, model)
+        if isinstance(observer, str) and observer in ("fused", "magnetic") and (
+                self._joint_model is None or self._calibration is None):
+            raise ValueError(f"env: the {observer} observer expects a joint model and a calibration (tdcr calibrate), "
+                             "got " + " and ".join(n for n, v in (("no joint model", self._joint_model),
+                                                                   ("no calibration", self._calibration)) if v is None)
+                             + "; gym.make('tdcr/HeightHold-v0') makes both for the simulated robot")
+        if task == "shape" and shape_targets == "reachable" and self._model is None:
+            raise ValueError("env: the shape task's reachable targets expect an identified model (tdcr identify; "
+                             "model=PATH), got none; or use shape_targets='arc'")
         self._fig = None
 
     # --- construction of the stateful parts ------------------------------------
-    def _make_plant(self, seed: int):
-        if self._plant_spec == "sim":
-            from tdcr.plants.sim.plant import SimPlant
+    def _load_files(self, joint_model, calibration, model):
+        """The observer's and the planner's files: objects as given, paths loaded and checked against the robot."""
+        from pathlib import Path
 
+        if isinstance(joint_model, (str, Path)):
+            from tdcr.estimation.joint_model import JointModel
+
+            joint_model = JointModel.load(joint_model)
+        if isinstance(calibration, (str, Path)):
+            from tdcr.estimation.calibration import RobotCalibration
+
+            calibration = RobotCalibration.load(calibration, self.config.n_boards)
+        if isinstance(model, (str, Path)):
+            from tdcr.ctrl.identify import IdentifiedModel
+
+            model = IdentifiedModel.load(model, self.config.n_modules)
+        if joint_model is not None:
+            joint_model.check_robot(self.config)
+        if calibration is not None:
+            calibration.check_robot(self.config.n_boards)
+        return joint_model, calibration, model
+
+    def _make_plant(self, seed: int):
+        if isinstance(self._plant_spec, str):
             if self.plant is None:
-                self.plant = SimPlant(self.config, seed=seed, robot_seed=self.robot_seed)
+                self.plant = make_plant(self._plant_spec, self.config, robot=self.robot, seed=seed)
             else:
                 self.plant.reset(seed)
         else:
@@ -198,21 +239,22 @@ class TendonRobotEnv(gym.Env):
         if spec in ("fused", "magnetic"):
             from tdcr.estimation.fused import FusedObserver
             from tdcr.estimation.magnetic import MagneticObserver
-            from tdcr.estimation.sim_assets import sim_calibration, sim_joint_model
 
-            if self._joint_model is None:
-                self._joint_model = sim_joint_model(self.config)
-            if self._calibration is None:
-                self._calibration = sim_calibration(self.config, self._joint_model, robot_seed=self.robot_seed)
-            self._joint_model.check_robot(self.config)
-            self._calibration.check_robot(self.config.n_boards)
+            cal = self._calibration
+            found = (cal.metadata.get("quality") or {}).get("headings", "shared")
+            if found != "shared":
+                raise ValueError(f"env: expected a calibration whose boards share one heading origin (powered together), "
+                                 f"got one that found them {found}: the env fits no per-episode heading origins")
             cls = FusedObserver if spec == "fused" else MagneticObserver
-            # a calibrated robot whose boards were powered together: fixes from the first frame on
-            # the links shortened by the tendons' tension (from the servos' current): under a tip load the
-            # paper's fixed length would read the tip ~3 mm low
-            return cls(self.config.n_boards, self.config.pivot_spacing_m, self._joint_model,
-                       iron=self._calibration.iron_W, alignment=self._calibration.alignment, headings="shared",
-                       compression=LinkCompression.of(self.config) if self.compensate_compression else None)
+            # boards powered together at each reset: the saved A_i, one shared origin, q^0 captured hanging straight;
+            # the links shortened by the tendons' tension (the servos' current) when the calibration measured
+            # the joints' axial stiffness (a loaded session)
+            compression = None
+            if self.compensate_compression and cal.axial_stiffness_N_per_m is not None:
+                sp = self.config.spool
+                compression = LinkCompression(cal.axial_stiffness_N_per_m, sp.radius_m, sp.torque_constant_Nm_per_A)
+            return cls.from_calibration(self.config.n_boards, self.config.pivot_spacing_m, self._joint_model, cal,
+                                        headings="shared", compression=compression)
         from tdcr.estimation.observers import make_observer
 
         return make_observer(spec, self.config)
@@ -236,6 +278,8 @@ class TendonRobotEnv(gym.Env):
         self.terminated = False
         self._spool = np.zeros(self.config.tendons.count)
         self._truth: GroundTruth | None = None
+        self._current_A = np.zeros(self.config.tendons.count)
+        self._true_unflagged_s = 0.0
         self.spool_reference_rad = np.zeros(self.config.tendons.count)
         self._at_limit_s = np.zeros(self.config.n_modules)
         self.faults = 0
@@ -292,8 +336,12 @@ class TendonRobotEnv(gym.Env):
                     self.record_sink(r)
                 if isinstance(r, SpoolState):
                     self._spool = np.asarray(r.position_rad, dtype=float)
+                    # the servos' current smoothed over ~0.1 s (5 readings): one reading's noise is ~1 N of tension
+                    self._current_A = self._current_A + CURRENT_SMOOTHING * (np.asarray(r.current_A, dtype=float)
+                                                                             - self._current_A)
                 elif isinstance(r, GroundTruth):
-                    self._truth = r
+                    self._truth_for_info(r)
+                    continue  # the one path of ground truth: into info, never to the observer
                 e = self.observer.update(r)
                 if e is not None:
                     self._estimate = e
@@ -322,9 +370,7 @@ class TendonRobotEnv(gym.Env):
             tendon = int(self.np_random.integers(0, self.config.tendons.count))
             return arc_backbone(self.config, bend, 2 * np.pi * tendon / self.config.tendons.count)
         # a shape the tendons can make: both pairs pulled within 70 % of the identified range
-        from tdcr.ctrl.shape_model import identify_bend_map
-
-        bend_map = identify_bend_map(self.config, robot_seed=self.robot_seed)
+        bend_map = self._model.bend_map
         a = self.np_random.uniform(-0.7, 0.7, 2) * bend_map.max_pull_rad
         return bend_map.backbone(float(a[0]), float(a[1]))
 
@@ -372,19 +418,32 @@ class TendonRobotEnv(gym.Env):
         self._at_limit_s = np.where(at_limit, self._at_limit_s + dt_s, 0.0)
         if np.any(self._at_limit_s > self.limit_hold_s):
             return True, f"joint pressed into its stop for over {self.limit_hold_s} s"
-        tension = getattr(self.plant, "tendon_tension_N", None)
-        if tension is not None and np.max(tension()) > self.max_tension_N:
-            return True, f"tendon tension over {self.max_tension_N} N"
+        sp = self.config.spool
+        tension = tension_from_current_N(self._current_A, sp.radius_m, sp.torque_constant_Nm_per_A)
+        over = np.max(tension) > self.max_tension_N
+        if self._truth is not None:  # sim only: did the measured limit see what the physics did?
+            truly_over = np.max(self._truth.tendon_tension_N) > self.max_tension_N
+            self._true_unflagged_s = self._true_unflagged_s + dt_s if truly_over and not over else self._true_unflagged_s
+        if over:
+            return True, (f"tendon tension over {self.max_tension_N} N (tendon {int(np.argmax(tension))}: "
+                          f"{np.max(tension):.1f} N from its servo's Present Current)")
         return False, None
+
+    def _truth_for_info(self, truth: GroundTruth) -> None:
+        """The one path of ground truth into the env: kept for ``info`` (scoring) and the sim-only safety check."""
+        self._truth = truth
 
     def _info(self) -> dict:
         e = self._estimate
         info: dict[str, Any] = {"t_s": e.t_s, "health": e.health.copy(), "mag_fix_age_s": e.mag_fix_age_s.copy()}
-        if self._truth is not None:  # sim only
+        sp = self.config.spool
+        info["tendon_tension_N"] = tension_from_current_N(self._current_A, sp.radius_m, sp.torque_constant_Nm_per_A)
+        if self._truth is not None:  # sim only, for scoring
             L = self.config.pivot_spacing_m
             info["true_tip_height_m"] = float(self._truth.tip_height_m(L))
             info["true_backbone_m"] = self._truth.backbone_W.copy()
-            info["tendon_tension_N"] = self._truth.tendon_tension_N.copy()
+            info["true_tendon_tension_N"] = self._truth.tendon_tension_N.copy()
+            info["true_over_tension_unflagged_s"] = float(self._true_unflagged_s)
         return info
 
     def set_tip_load(self, mass_kg: float) -> None:

@@ -122,7 +122,7 @@ class HeightMPC(_SolveLog):
     config : the robot
     tendon : the tendon chosen before the trial
     target_m : h*
-    height_map : the reduced model (identified from the simulated robot when None)
+    height_map : the reduced model (``ctrl/height_model.py``), identified from the robot's records (``tdcr identify``)
     horizon : H, frames
     dt_s : the control period (one attitude frame)
     budget_s : the time a solve may take before it counts as an overrun
@@ -137,16 +137,13 @@ class HeightMPC(_SolveLog):
     def __init__(self, config: RobotConfig, *, tendon: int = 0, target_m: float = 0.040, height_map=None,
                  horizon: int = 20, dt_s: float | None = None, q: float = 1.0 / 0.005**2, r: float = 1e-3,
                  r_d: float = 1.0, overshoot_m: float = 0.0005, beta: float = 0.3, budget_s: float = 0.040,
-                 robot_seed: int = 0, swing_damping: float = 15.0, swing_band_m: float = 0.005,
-                 deadline: str = "wall") -> None:
+                 swing_damping: float = 15.0, swing_band_m: float = 0.005, deadline: str = "wall") -> None:
         if not 0 <= tendon < config.tendons.count:
             raise ValueError(f"MPC: expected a tendon index in 0..{config.tendons.count - 1}, got {tendon}")
         if horizon < 2:
             raise ValueError(f"MPC: expected a horizon of at least 2 steps, got {horizon}")
         if height_map is None:
-            from tdcr.ctrl.height_model import identify_height_map
-
-            height_map = identify_height_map(config, tendon=tendon, robot_seed=robot_seed)
+            raise ValueError("MPC: expected a height map (an identified model: tdcr identify, --model FILE), got none")
         self.config, self.tendon, self.target_m, self.map = config, tendon, target_m, height_map
         self.n_tendons = config.tendons.count
         self.H = horizon
@@ -279,13 +276,11 @@ class ShapeMPC(_SolveLog):
 
     def __init__(self, config: RobotConfig, *, bend_map=None, horizon: int = 15, dt_s: float | None = None,
                  sigma_m: float = 0.005, r: float = 1e-3, r_d: float = 0.5, beta: float = 0.3,
-                 budget_s: float = 0.050, robot_seed: int = 0, deadline: str = "wall") -> None:
+                 budget_s: float = 0.050, deadline: str = "wall") -> None:
         if config.tendons.count != 4:
             raise ValueError(f"shape MPC: expected 4 tendons (two antagonistic pairs), got {config.tendons.count}")
         if bend_map is None:
-            from tdcr.ctrl.shape_model import identify_bend_map
-
-            bend_map = identify_bend_map(config, robot_seed=robot_seed)
+            raise ValueError("shape MPC: expected a bend map (an identified model: tdcr identify, --model FILE), got none")
         if bend_map.n_joints != config.n_modules:
             raise ValueError(f"shape MPC: expected a bend map of {config.n_modules} joints, got {bend_map.n_joints}")
         self.config, self.map, self.H = config, bend_map, horizon

@@ -5,8 +5,8 @@ along y). The shape MPC drives each pair mirrored: the agonist winds by a
 and its antagonist pays out by a, so neither buckles the chain nor goes taut
 against the other. A pair's pull a (rad, positive toward tendon 0 or 1)
 bends joint j by theta_j(|a|) toward that side; theta_j is identified from a
-slow single-tendon ramp on the simulated robot (the antagonist paying out
-freely, as when mirrored). The two pairs' bends are composed per joint:
+slow single-tendon ramp (the antagonist paying out freely, as when mirrored),
+from the estimated joint bends (``ctrl/identify.py``). The two pairs' bends are composed per joint:
 joint j turns by the rotation vector theta_j(a_x) (-y) + theta_j(a_y) (+x)
 (toward +x and +y), and eq:backbone chains the joints. Why this model: the
 bend profile along the chain is strongly non-uniform (distal joints bend
@@ -23,11 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from tdcr.plants.files import cached_file, write_atomically
-from tdcr.plants.robot import RobotConfig
-
-RAMP_RAD_S = 0.3
-RAMP_TOP_RAD = 5.0
 
 
 @dataclass(frozen=True)
@@ -98,47 +93,3 @@ class BendMap:
     @property
     def max_pull_rad(self) -> float:
         return float(self.pull_rad[-1])
-
-
-def identify_bend_map(config: RobotConfig, *, robot_seed: int = 0, use_cache: bool = True) -> BendMap:
-    """A slow ramp of tendon 0 on the simulated robot (the others torque-off): true joint bends against its pull."""
-    path = cached_file("bend_map", config.to_toml(), robot_seed, RAMP_RAD_S, RAMP_TOP_RAD, 1)
-    if use_cache and path.exists():
-        with np.load(path) as z:
-            return BendMap(z["pull_rad"], z["bend_rad"], config.pivot_spacing_m)
-    from tdcr.plants.measurements import GroundTruth, SpoolState
-    from tdcr.plants.sim.plant import SimPlant
-
-    plant = SimPlant(config, seed=robot_seed, robot_seed=robot_seed)
-    enabled = np.zeros(config.tendons.count, dtype=bool)
-    enabled[0] = True
-    plant.set_torque_enabled(enabled)
-    rows, s = [], 0.0
-    t_end = 0.5 + RAMP_TOP_RAD / RAMP_RAD_S
-    while plant.time_s < t_end:
-        v = np.zeros(config.tendons.count)
-        v[0] = RAMP_RAD_S if plant.time_s > 0.5 else 0.0
-        plant.command(v)
-        for r in plant.next_frame():
-            if isinstance(r, SpoolState):
-                s = float(r.position_rad[0])
-            elif isinstance(r, GroundTruth):
-                u = np.diff(r.backbone_W, axis=0)
-                u /= np.linalg.norm(u, axis=1, keepdims=True)
-                prev = np.vstack([[0.0, 0.0, -1.0], u[:-1]])
-                # signed bend toward +x, in the plane the tendon curls in
-                cross_y = prev[:, 2] * u[:, 0] - prev[:, 0] * u[:, 2]
-                rows.append((s, *np.arcsin(np.clip(-cross_y, -1.0, 1.0))))
-    data = np.array(rows)
-    pull = data[:, 0] - data[0, 0]
-    grid = np.linspace(0.0, pull[-1], 51)
-    bends = np.column_stack([np.interp(grid, *_increasing(pull, data[:, 1 + j])) for j in range(config.n_modules)])
-    bm = BendMap(grid, np.maximum(bends, 0.0), config.pivot_spacing_m)
-    if use_cache:
-        write_atomically(path, lambda f: np.savez(f, pull_rad=bm.pull_rad, bend_rad=bm.bend_rad))
-    return bm
-
-
-def _increasing(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    keep = np.concatenate([[True], np.diff(x) > 1e-6])
-    return x[keep], y[keep]

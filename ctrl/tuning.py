@@ -1,7 +1,7 @@
 """Offline gain tuning: an optuna study over PID gains (or MPC weights) on many simulated robots at once.
 
 Each trial runs the height-hold protocol (``ctrl/protocol.py``) on a vector of
-simulated robots, each with its own manufacturing spread (``robot_seed``),
+robots from an env factory (``tdcr tune``: simulated robots, each with its own manufacturing spread),
 and scores the true heights (:func:`height_hold_cost`). The study lives in a
 local SQLite file by default (``runs/tune/NAME.db``); ``storage`` may instead be
 a database URL (``postgresql://user@host/db``), so that workers on many
@@ -69,16 +69,13 @@ def suggest(trial, controller: str):
     return {"q": 1.0 / (1e-3 * q_mm) ** 2, "r_d": trial.suggest_float("r_d", 0.05, 10.0, log=True)}
 
 
-def make_robots(n_robots: int, *, n_modules: int = 8, tendon: int = 0, asynchronous: bool = True):
-    """A vector of HeightHold envs, one simulated robot each (robot_seed 0..n-1)."""
+def make_robots(n_robots: int, make_env, *, asynchronous: bool = True):
+    """A vector of height-hold envs, robot k from ``make_env(k)`` (a picklable callable: each runs in its process)."""
+    import functools
+
     import gymnasium as gym
 
-    from tdcr.ctrl.env import TendonRobotEnv
-
-    def factory(k: int):
-        return lambda: TendonRobotEnv("height", n_modules=n_modules, robot_seed=k, active_tendons=(tendon,))
-
-    fns = [factory(k) for k in range(n_robots)]
+    fns = [functools.partial(make_env, k) for k in range(n_robots)]
     cls = gym.vector.AsyncVectorEnv if asynchronous and n_robots > 1 else gym.vector.SyncVectorEnv
     return cls(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
 
@@ -157,13 +154,13 @@ def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/t
     import optuna
 
     backend, where = study_storage(study, storage, out_dir=out_dir, heartbeat_s=heartbeat_s)
-    sampler = optuna.samplers.TPESampler(seed=seed + os.getpid())  # workers explore differently
     try:
-        opened = optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True,
-                                     sampler=sampler)
+        opened = optuna.create_study(study_name=study, storage=backend, direction="minimize", load_if_exists=True)
     except ValueError as err:  # e.g. a journal file that is not one
         raise ValueError(f"tune: expected a readable study in {where}, got {type(err).__name__}: {err}") from None
     trials = opened.get_trials(deepcopy=False)
+    # workers explore differently, and a study resumed in the same process does not re-propose its first trials
+    opened.sampler = optuna.samplers.TPESampler(seed=(seed + os.getpid() + 7919 * len(trials)) % 2**32)
     inferred = {"controller": next((c for c, name in (("pid", "kp"), ("mpc", "q_mm")) if any(name in t.params
                                                                                           for t in trials)), None)}
     for key, want in (("controller", controller), ("seconds", seconds)):
@@ -180,8 +177,16 @@ def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/t
 
 def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: int = 20, robots: int = 2,
          controller: str = "pid", seed: int = 0, out_dir: str | Path = "runs/tune", progress: bool = True,
-         seconds: float = 40.0, heartbeat_s: int = HEARTBEAT_S) -> dict:
-    """Run ``trials`` trials of the study in this process; return the study's best so far and this worker's count."""
+         seconds: float = 40.0, heartbeat_s: int = HEARTBEAT_S, make_env=None, height_map_of=None) -> dict:
+    """Run ``trials`` trials of the study in this process; return the study's best so far and this worker's count.
+
+    ``make_env(k)``: robot k's height-hold env (a picklable callable; tendon 0 active); ``height_map_of(config, k)``:
+    robot k's identified height map, for the MPC. ``tdcr tune`` passes the simulated robots'
+    (``tdcr.experiments.sim_robot``).
+    """
+    if make_env is None or (controller == "mpc" and height_map_of is None):
+        raise ValueError("tune: expected the robots' env factory (and, for the MPC, their identified height maps), "
+                         "got none (tdcr tune passes the simulated robots')")
     if controller not in CONTROLLERS:
         raise ValueError(f"tune: expected a controller among {', '.join(CONTROLLERS)}, got {controller!r}")
     check_int(trials, "trials", 1, 100_000)
@@ -193,8 +198,9 @@ def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: 
     protocol = HeightHoldProtocol(seconds=seconds)
     opened, where = open_study(study, storage, out_dir=out_dir, seed=seed, heartbeat_s=heartbeat_s,
                                controller=controller, seconds=float(seconds))
-    envs = make_robots(robots)
+    envs = make_robots(robots, make_env)
     configs = envs.get_attr("config")
+    maps = [height_map_of(c, k) for k, c in enumerate(configs)] if controller == "mpc" else None
 
     def objective(trial) -> float:
         trial.set_user_attr("worker_pid", os.getpid())  # at the start: a killed worker's trial names it
@@ -207,8 +213,8 @@ def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: 
         else:
             from tdcr.ctrl.mpc import HeightMPC
 
-            policies = [HeightMPC(c, tendon=0, target_m=protocol.target_m, robot_seed=k, deadline="count", **params)
-                        for k, c in enumerate(configs)]
+            policies = [HeightMPC(c, tendon=0, target_m=protocol.target_m, height_map=maps[k], deadline="count",
+                                  **params) for k, c in enumerate(configs)]
         traces = run_height_hold(envs, policies, protocol, seed=[seed + 1000 * trial.number + k for k in range(robots)])
         costs = [height_hold_cost(tr, protocol) for tr in traces]
         trial.set_user_attr("costs", costs)

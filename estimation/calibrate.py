@@ -107,8 +107,8 @@ def fit_iron_board(m_T: np.ndarray, field_T: float, board: int = 0) -> IronFit:
             fit = fit_ellipsoid(m[keep], field_T)
             r = np.linalg.norm(fit.apply(m), axis=1) - field_T
             med = np.median(r[keep])
-            spread = 1.4826 * np.median(np.abs(r[keep] - med))
-            new = np.abs(r - med) <= max(REJECT_SIGMAS * spread, REJECT_FLOOR_T)
+            scatter = 1.4826 * np.median(np.abs(r[keep] - med))
+            new = np.abs(r - med) <= max(REJECT_SIGMAS * scatter, REJECT_FLOOR_T)
             if np.array_equal(new, keep) or new.sum() < MIN_IRON_READINGS:
                 break
             keep = new
@@ -134,7 +134,7 @@ def fit_iron_session(records, n_boards: int, field_T: float) -> list[IronFit]:
 
 
 # --- the initialization window -------------------------------------------------------------------
-#: q^0 capture: the robot must be still (every board's rate and attitude spread) and straight (tilt)
+#: q^0 capture: the robot must be still (every board's rate and attitude scatter) and straight (tilt)
 CAPTURE_MAX_RATE_RAD_S = 0.05
 CAPTURE_MAX_SPREAD_RAD = np.radians(0.5)
 CAPTURE_MAX_TILT_RAD = np.radians(5.0)
@@ -188,14 +188,14 @@ def check_capture(frames: list[AttitudeFrame]) -> CaptureCheck:
     q = np.array([f.quat_xyzw for f in frames])                       # (k, boards, 4)
     rate = max(float(np.max(np.linalg.norm(f.gyro_S, axis=1))) for f in frames)
     mean = mean_rotation(q)
-    spread = 0.0
+    scatter = 0.0
     for f in q:
-        spread = max(spread, float(np.max((Rotation.from_quat(f) * Rotation.from_quat(mean).inv()).magnitude())))
+        scatter = max(scatter, float(np.max((Rotation.from_quat(f) * Rotation.from_quat(mean).inv()).magnitude())))
     # a Game Rotation Vector's tilt is referenced to gravity: board z from the vertical (the mount's few tenths
     # of a degree included)
     z = Rotation.from_quat(mean).apply([0.0, 0.0, 1.0])
     tilt = np.arccos(np.clip(np.abs(z[:, 2]), -1.0, 1.0))
-    return CaptureCheck(len(frames), rate, spread, float(np.max(tilt)), int(np.argmax(tilt)))
+    return CaptureCheck(len(frames), rate, scatter, float(np.max(tilt)), int(np.argmax(tilt)))
 
 
 @dataclass(frozen=True)
@@ -233,20 +233,23 @@ def _residual_vectors(model, pairs, A: np.ndarray, W: np.ndarray, dpsi: float) -
     return np.einsum("kij,kj->ki", R_par, r), np.arange(len(r))
 
 
-def noise_densities(model, observer, pulse_times: list[np.ndarray]) -> tuple[float, float]:
-    """sigma_m and sigma_b from the window's residuals after the fit.
+def noise_densities(model, observer, pulse_times: list[np.ndarray]) -> tuple[float, float, bool]:
+    """sigma_m and sigma_b from the window's residuals after the fit, and whether sigma_b was measured.
 
     A residual r_k (the rotation from the chain's direction to the fix) holds the fix's noise and the
     chain's drift since the window began; over a lag of j pulses E|r_{k+j} - r_k|^2 = 2 sigma_m^2 +
     2 sigma_b^2 dt (the drift seen in the two directions a fix observes). A line through the lagged
-    differences gives both; they are kept within SIGMA_M_BOUNDS_RAD and SIGMA_B_BOUNDS.
+    differences gives both, kept within SIGMA_M_BOUNDS_RAD and SIGMA_B_BOUNDS. A window too short to
+    resolve the drift (its slope within two standard errors of zero) keeps the estimator's default
+    sigma_b (``estimation/fused.py``), and says so.
     """
+    from tdcr.estimation.fused import SIGMA_B_RAD_PER_SQRT_S
+
     dts, d2 = [], []
     for i, fit in enumerate(observer.alignment_fits):
         if fit is None or i >= len(observer.window_pairs):
             continue
-        pairs = observer.window_pairs[i]
-        r, _ = _residual_vectors(model, pairs, fit.A, observer.iron[i], fit.dpsi_rad)
+        r, _ = _residual_vectors(model, observer.window_pairs[i], fit.A, observer.iron[i], fit.dpsi_rad)
         t = pulse_times[i]
         for lag in DRIFT_LAGS:
             if len(r) > lag:
@@ -256,11 +259,15 @@ def noise_densities(model, observer, pulse_times: list[np.ndarray]) -> tuple[flo
         raise CalibrationRefused("initialization window: expected pulses on at least one joint, got none")
     dt, y = np.concatenate(dts), np.concatenate(d2)
     X = np.column_stack([np.full(len(dt), 2.0), 2.0 * dt])
-    (var_m, var_b), *_ = np.linalg.lstsq(X, y, rcond=None)
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    var_m, var_b = coef
+    dof = max(1, len(y) - 2)
+    cov = np.linalg.pinv(X.T @ X) * float(np.sum((y - X @ coef) ** 2)) / dof
     rms = np.sqrt(np.nanmedian([f.rms_rad ** 2 for f in observer.alignment_fits if f is not None]))
     sigma_m = float(np.clip(np.sqrt(var_m) if var_m > 0 else rms, *SIGMA_M_BOUNDS_RAD))
-    sigma_b = float(np.clip(np.sqrt(var_b) if var_b > 0 else SIGMA_B_BOUNDS[0], *SIGMA_B_BOUNDS))
-    return sigma_m, sigma_b
+    measured = bool(var_b > 2.0 * np.sqrt(max(cov[1, 1], 0.0)))
+    sigma_b = float(np.clip(np.sqrt(var_b), *SIGMA_B_BOUNDS)) if measured else SIGMA_B_RAD_PER_SQRT_S
+    return sigma_m, sigma_b, measured
 
 
 def calibrate_window(records, model, iron_W: np.ndarray, n_boards: int, pivot_spacing_m: float, *,
@@ -306,8 +313,15 @@ def calibrate_window(records, model, iron_W: np.ndarray, n_boards: int, pivot_sp
                         "(bend the robot in more directions, longer)")
     if strict and bad:
         raise CalibrationRefused("initialization window: " + "; ".join(problems))
-    sigma_m, sigma_b = noise_densities(model, obs, [np.array([p[3] for p in pairs]) for pairs in obs.window_pairs])
-    stds = [f.worst_std_deg for f in obs.alignment_fits if f is not None and len(f.param_std_rad)]
-    p0 = max(P0_RAD2, float(np.radians(np.median(stds))) ** 2) if stds else P0_RAD2
+    sigma_m, sigma_b, measured = noise_densities(model, obs, [np.array([p[3] for p in pairs]) for pairs in obs.window_pairs])
+    if not measured:
+        problems.append(f"the window is too short to resolve the chain's drift: sigma_b kept at the estimator's "
+                        f"default {sigma_b:g} rad/sqrt(s)")
+    # the initial variance: the chain starts right (q^0 captured straight) up to what the calibration leaves
+    # uncertain in a fix at the window's poses (and, with per-board origins, in each origin)
+    fix_std = [f.fix_std_rad for f in obs.alignment_fits if f is not None]
+    origin_std = [f.param_std_rad[-1] for f in obs.alignment_fits if f is not None and len(f.param_std_rad) == 4]
+    p0 = P0_RAD2 + (float(np.median(fix_std)) ** 2 if fix_std else 0.0) + (
+        float(np.median(origin_std)) ** 2 if origin_std and obs.headings_found == "apart" else 0.0)
     return WindowFit(obs.align.copy(), obs.heading.copy(), np.array(obs.chain.q0), obs.headings_found,
                      list(obs.alignment_fits), check, sigma_m, sigma_b, p0, problems)

@@ -47,8 +47,8 @@ def fit_ellipsoid(m_T: np.ndarray, field_T: float) -> IronCalibration:
     m = np.asarray(m_T, dtype=float)
     if m.ndim != 2 or m.shape[1] != 3 or len(m) < 9:
         raise ValueError(f"ellipsoid fit: expected at least 9 readings of shape (k, 3), got {m.shape}")
-    spread = np.linalg.svd(m - m.mean(axis=0), compute_uv=False)
-    if spread[-1] < 0.1 * spread[0]:
+    scatter = np.linalg.svd(m - m.mean(axis=0), compute_uv=False)
+    if scatter[-1] < 0.1 * scatter[0]:
         raise ValueError("ellipsoid fit: expected readings spread over many attitudes, got readings close to a plane "
                          "(rotate the board about more than one axis)")
     scale = np.max(np.abs(m))

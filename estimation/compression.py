@@ -9,6 +9,9 @@ T_k = I_k k_t / r_spool for a servo winding against its tendon. With that,
 each link is L' = L - T / k_axial, the points are p_i = p_{i-1} + L' u_i, and
 the tip height above the (uncompressed) straight configuration is
 h = sum_i (L + L' u_{i,z}) = N (L - L') + L' sum_i (1 + u_{i,z}).
+
+k_axial is the robot's, measured in a loaded session (the calibration's ``axial_stiffness_N_per_m``);
+without one the observer keeps the paper's fixed length.
 """
 
 from __future__ import annotations
@@ -19,6 +22,11 @@ import numpy as np
 
 #: a link never shortens below this share of its rest length, whatever a current reading says
 MIN_LENGTH_SHARE = 0.8
+
+
+def tension_from_current_N(current_A: np.ndarray, spool_radius_m: float, torque_constant_Nm_per_A: float) -> np.ndarray:
+    """Each tendon's tension from its servo's Present Current, T = I k_t / r_spool (negative readings count as none)."""
+    return np.maximum(np.asarray(current_A, dtype=float), 0.0) * torque_constant_Nm_per_A / spool_radius_m
 
 
 @dataclass(frozen=True)
@@ -35,14 +43,9 @@ class LinkCompression:
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"link compression: expected {name} > 0, got {v!r}")
 
-    @classmethod
-    def of(cls, config) -> "LinkCompression":
-        """From a RobotConfig's estimates."""
-        return cls(config.realism.axial_stiffness_N_per_m, config.spool.radius_m, config.spool.torque_constant_Nm_per_A)
-
     def tension_N(self, current_A: np.ndarray) -> np.ndarray:
         """Each tendon's tension from its servo's current (negative readings count as none)."""
-        return np.maximum(np.asarray(current_A, dtype=float), 0.0) * self.torque_constant_Nm_per_A / self.spool_radius_m
+        return tension_from_current_N(current_A, self.spool_radius_m, self.torque_constant_Nm_per_A)
 
     def link_length_m(self, rest_length_m: float, current_A: np.ndarray) -> float:
         """L' = L - sum_k T_k / k_axial, never below MIN_LENGTH_SHARE L."""

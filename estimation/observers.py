@@ -28,7 +28,8 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
     """The observer variant ``name`` for this robot.
 
     ``fused`` and ``magnetic`` need a ``JointModel``; ``iron`` is per-board W, or ``calibration`` a
-    saved :class:`estimation.calibration.RobotCalibration` (its W_i and A_i; A_i is then not refitted);
+    saved :class:`estimation.calibration.RobotCalibration` (its W_i, A_i and measured noise densities; A_i
+    is then not refitted, the heading origins are fitted in the window);
     ``init_s`` their initialization window.
     """
     if name not in VARIANTS:
@@ -51,8 +52,6 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
         cls = FusedObserver if name == "fused" else MagneticObserver
         joint_model.check_robot(config)
         if calibration is not None:
-            calibration.check_robot(config.n_boards)
-            return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=calibration.iron_W,
-                       alignment=calibration.alignment, init_s=init_s)
+            return cls.from_calibration(config.n_boards, config.pivot_spacing_m, joint_model, calibration, init_s=init_s)
         return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron, init_s=init_s)
     raise AssertionError(f"observer {name!r}: listed in VARIANTS but not built")  # pragma: no cover

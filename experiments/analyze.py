@@ -10,20 +10,22 @@ from tdcr.plants.files import output_dir, output_file
 from tdcr.plants.robot import RobotConfig
 
 
-def run(*, n_modules: int = 8, gains=None, out_dir: str | Path | None = "runs/analyze", robot_seed: int = 0) -> dict:
+def run(*, n_modules: int = 8, gains=None, out_dir: str | Path | None = "runs/analyze", robot: int = 0) -> dict:
     """Margins and step-response figures of the default (or given) PID at each operating point; a figure."""
     from tdcr.ctrl.analysis import analyze, operating_points, pid_tf, plant_tf, reference_response
-    from tdcr.ctrl.height_model import identify_height_map
+    from tdcr.experiments.sim_robot import sim_identified_model
     from tdcr.ctrl.mpc import frame_period_s
     from tdcr.ctrl.pid import PIDGains
 
     out = output_file(Path(output_dir(out_dir, "out")) / "analysis.png", "out") if out_dir is not None else None
     config = RobotConfig(n_modules=n_modules)
     gains = gains or PIDGains()
-    height_map = identify_height_map(config, robot_seed=robot_seed)
-    dead_time = frame_period_s(config)
+    height_map = sim_identified_model(config, robot=robot).height_map
+    # the loop's dead time: one control period, plus what the excitation measured between spool and estimate
+    dead_time = frame_period_s(config) + height_map.dead_time_s
     rows = analyze(height_map, gains, dead_time)
     result = {"n_modules": n_modules, "lag_s": height_map.lag_s, "dead_time_s": round(dead_time, 4),
+              "identified_dead_time_s": height_map.dead_time_s,
               "gains": {"kp": gains.kp, "ki": gains.ki, "kd": gains.kd}, "operating_points": rows}
     if out is not None:
         import control

@@ -1,9 +1,10 @@
-"""``tdcr calibrate``: a robot's calibration from its two session recordings, the same on the sim and the robot.
+"""``tdcr calibrate``: a robot's calibration from its session recordings, the same on the sim and the robot.
 
-Reads an iron-session recording (W_i and the hard-iron offsets, per board) and an
+Reads an iron-session recording (W_i and the hard-iron offsets, per board), an
 initialization-window recording (A_i, this power-up's q^0 and heading origins, the filter's noise
-densities), prints each fit's quality, and writes ``calibration.npz`` (docs/calibration.md). A
-session too poor to fit is refused with what it lacks (exit 2); a damaged recording exits 4.
+densities) and optionally a loaded session (the joints' axial stiffness), prints each fit's quality,
+and writes ``calibration.npz`` (docs/calibration.md). A session too poor to fit is refused with what
+it lacks (exit 2); a damaged recording exits 4.
 """
 
 from __future__ import annotations
@@ -38,8 +39,12 @@ def read_session(path: str | Path, what: str) -> tuple[list, dict]:
 
 def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | JointModel, out: str | Path | None = None,
         config: RobotConfig | None = None, headings: str = "auto", field_uT: float | None = None,
-        strict: bool = True) -> dict:
-    """Fit the calibration from the two sessions; write it at ``out`` (if given); return the fits' quality.
+        strict: bool = True, loaded: str | Path | None = None) -> dict:
+    """Fit the calibration from the sessions; write it at ``out`` (if given); return the fits' quality.
+
+    ``loaded``: a loaded-session recording (every tendon wound together in steps), for the joints' axial
+    stiffness (``estimation/axial.py``); without one the calibration has none and the observer keeps the
+    paper's fixed link length.
 
     ``config``: the robot (default: the window recording's robot_toml). ``field_uT``: the site's Earth
     field magnitude (default the robot config's ``sensors.earth_field_T``). ``strict`` False turns the
@@ -68,12 +73,20 @@ def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | Joint
                            strict=strict)
     quality = {"iron": [f.as_dict() for f in iron_fits], "window": win.quality(), "capture": win.capture.as_dict(),
                "headings": win.headings}
+    stiffness = None
+    if loaded is not None:
+        from tdcr.estimation.axial import fit_axial_stiffness
+
+        loaded_records, _ = read_session(loaded, "loaded session")
+        axial = fit_axial_stiffness(loaded_records, config, W)
+        quality["loaded"] = axial.as_dict()
+        stiffness = axial.stiffness_N_per_m
     cal = RobotCalibration(W, np.array([f.iron.hard_iron_T for f in iron_fits]), win.alignment,
                            {"source": str(window_meta.get("source", "unknown")), "iron_session": str(iron),
                             "window": str(window), "quality": quality, "field_uT": round(1e6 * field_T, 3)},
                            q0_xyzw=win.q0_xyzw, heading_origins_rad=win.heading_origins_rad,
                            sigma_m_rad=win.sigma_m_rad, sigma_b_rad_per_sqrt_s=win.sigma_b_rad_per_sqrt_s,
-                           p0_rad2=win.p0_rad2)
+                           p0_rad2=win.p0_rad2, axial_stiffness_N_per_m=stiffness)
     if out_path is not None:
         cal.save(out_path)
     return {"calibration": str(out_path) if out_path else None, "n_modules": config.n_modules,
@@ -81,6 +94,7 @@ def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | Joint
             "iron_rms_uT_max": max(f.as_dict()["rms_uT"] for f in iron_fits),
             "alignment_rms_deg_max": max(q["rms_deg"] for q in quality["window"]),
             "fix_std_deg_max": max(q["fix_std_deg"] for q in quality["window"]),
+            "axial_stiffness_N_per_m": None if stiffness is None else round(stiffness, 1),
             "headings": win.headings, "sigma_m_deg": round(float(np.degrees(win.sigma_m_rad)), 3),
             "sigma_b_rad_per_sqrt_s": round(win.sigma_b_rad_per_sqrt_s, 6), "p0_deg": round(float(np.degrees(np.sqrt(win.p0_rad2))), 3),
             "quality": quality, "warnings": win.warnings, "_calibration": cal}

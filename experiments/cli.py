@@ -62,7 +62,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
     summary = run(iron=args.iron, window=args.window, joint_model=args.joint_model, out=args.out,
                   config=_robot(args) if args.robot else None, headings=args.headings, field_uT=args.field_uT,
-                  strict=not args.lenient)
+                  strict=not args.lenient, loaded=args.loaded)
     summary.pop("_calibration")
     if args.json:
         print(json.dumps(_finite(summary), allow_nan=False))
@@ -78,9 +78,24 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         for j in q["window"]:
             print(f"  joint {j['joint']}: {j['pulses']}, {j['rms_deg']:.2f} deg, {j['param_std_deg']:.2f} deg, "
                   f"{j['fix_std_deg']:.2f} deg, {j['heading_origin_deg']:+.2f} deg")
+        if "loaded" in q:
+            a = q["loaded"]
+            print(f"loaded session: {a['pulses']} pulses over {a['tension_span_N']:.1f} N of summed tension, "
+                  f"k_axial per joint {a['per_joint_N_per_m']} N/m")
         _print_summary({k: v for k, v in summary.items() if k != "warnings"}, False)
     for warning in summary["warnings"]:
         print(f"tdcr calibrate: warning: {warning}", file=sys.stderr)
+    return 0
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from tdcr.experiments.identify import run
+
+    summary = run(out=args.out, plant=args.plant, recording=args.recording, tendon=args.tendon, robot=args.robot_id,
+                  n_modules=args.modules, seed=args.seed, joint_model=args.joint_model, calibration=args.calibration,
+                  record=args.record, plot=not args.no_plot)
+    summary.pop("_model"), summary.pop("_truth_model")
+    _print_summary(summary, args.json)
     return 0
 
 
@@ -88,7 +103,8 @@ def _cmd_height_hold(args: argparse.Namespace) -> int:
     from tdcr.experiments.height_hold import run
 
     summary = run(controller=args.controller, plant=args.plant, seconds=args.seconds, target_m=1e-3 * args.target_mm,
-                  seed=args.seed, tendon=args.tendon, out=args.out, progress=not args.json and sys.stderr.isatty())
+                  seed=args.seed, tendon=args.tendon, out=args.out, progress=not args.json and sys.stderr.isatty(),
+                  model=args.model)
     if args.json:
         print(json.dumps(_finite(summary), allow_nan=False))
         return 0
@@ -117,10 +133,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from tdcr.ctrl.tuning import tune
+    from tdcr.experiments.sim_robot import height_hold_env, height_map_of
 
     summary = tune(study=args.study, storage=args.storage, trials=args.trials, robots=args.robots,
                    controller=args.controller, seed=args.seed, out_dir=args.out, heartbeat_s=args.heartbeat_s, seconds=args.seconds,
-                   progress=not args.json and sys.stderr.isatty())
+                   progress=not args.json and sys.stderr.isatty(), make_env=height_hold_env, height_map_of=height_map_of)
     _print_summary(summary, args.json)
     return 0
 
@@ -192,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="run a scenario on the simulated robot; write a recording and a plot")
     s.add_argument("--scenario", choices=ALL_NAMES, default="3d-curl",
-                   help="a trial, a drift recording, or a calibration session (iron-session: 90 s; init-window: 46 s)")
+                   help="a trial, a drift recording, or a calibration session (iron-session: 90 s; init-window: 46 s; "
+                        "loaded-session: 48 s)")
     s.add_argument("--seconds", type=arg_seconds(), default=20.0)
     s.add_argument("--seed", type=seed, default=0)
     s.add_argument("--robot-seed", type=seed, help="which simulated robot (its manufacturing spread; default: from "
@@ -251,6 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--window", required=True, type=arg_input_file("an initialization-window recording (.mcap)"),
                    help="hanging still and straight, then bends in many directions with the coils pulsing "
                         "(tdcr simulate --scenario init-window)")
+    c.add_argument("--loaded", type=arg_input_file("a loaded-session recording (.mcap)"),
+                   help="every tendon wound together in steps, coils pulsing: the joints' axial stiffness "
+                        "(tdcr simulate --scenario loaded-session)")
     c.add_argument("--joint-model", required=True, type=arg_input_file("a joint model artifact (.npz)"))
     c.add_argument("--out", type=arg_output_file(), default="calibration.npz", help="the calibration (.npz)")
     c.add_argument("--robot", type=robot, help="RobotConfig TOML file (default: the window recording's)")
@@ -261,9 +282,29 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=_cmd_calibrate)
 
+    i = sub.add_parser("identify", help="the MPC's reduced models (height map, lag, dead time, bend map) from an "
+                                        "excitation run on a plant or read from its recording")
+    i.add_argument("--plant", default="sim", choices=("sim", "hardware"), help="run the excitation on this plant")
+    i.add_argument("--recording", type=arg_input_file("an MCAP recording of the excitation"),
+                   help="identify from this recording instead (needs --joint-model and --calibration)")
+    i.add_argument("--tendon", type=arg_int(0, 3), default=0)
+    i.add_argument("--robot-id", type=seed, default=0, help="which simulated robot")
+    i.add_argument("--modules", type=modules, default=8)
+    i.add_argument("--seed", type=seed, default=0)
+    i.add_argument("--joint-model", type=arg_input_file("a joint model artifact (.npz)"))
+    i.add_argument("--calibration", type=arg_input_file("a calibration file (.npz)"))
+    i.add_argument("--record", type=arg_output_file(".mcap"), help="record the excitation here (.mcap)")
+    i.add_argument("--out", type=arg_output_file(), default="model.npz", help="the identified model (.npz); "
+                                                                            "its figure goes beside it (.png)")
+    i.add_argument("--no-plot", action="store_true")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=_cmd_identify)
+
     h = sub.add_parser("height-hold", help="the paper's closed-loop height hold: 40 mm, a 500 g load at 24 s")
     h.add_argument("--controller", default="pid", choices=("pid", "mpc"))
-    h.add_argument("--plant", default="sim", choices=("sim",))
+    h.add_argument("--plant", default="sim", choices=("sim", "hardware"))
+    h.add_argument("--model", type=arg_input_file("an identified model (.npz)"),
+                   help="the MPC's model (tdcr identify); default: the simulated robot's, identified from its estimate")
     h.add_argument("--seconds", type=arg_seconds(lo=40.0), default=40.0, help="control time (at least 40 s)")
     h.add_argument("--target-mm", type=arg_real(0.0, 200.0, lo_open=True, unit="mm"), default=40.0)
     h.add_argument("--tendon", type=arg_int(0, 3), default=0, help="the tendon chosen before the trial")

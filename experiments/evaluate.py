@@ -1,9 +1,10 @@
 """The paper's Table I in simulation: four scenarios x trials x every observer variant on one robot.
 
 Per run: one simulated robot (its manufacturing spread fixed by ``seed``); the
-joint model trained on the simulated rig; a calibration session of that robot:
-an iron session (each board turned in the Earth field, ellipsoid fit W_i) and
-a 45 s initialization window of a 3d curl (A_i), saved as calibration.npz.
+joint model trained on the simulated rig; the calibration sessions of that robot,
+recorded and read as on the real robot (``tdcr calibrate``): an iron session
+(the boards turned by hand, ellipsoid fits W_i) and an initialization window
+of eight bends (A_i, noise densities), saved as calibration.npz.
 Then each trial simulates ``init_s`` of its scenario (q^0 capture and the
 observers' heading check) followed by the scored ``seconds``: the calibration
 never sees a scored trial, as in the paper. Each trial's records go through
@@ -21,11 +22,11 @@ from tdcr.estimation.calibration import CALIBRATION_KIND, RobotCalibration
 from tdcr.plants.checks import check_int, check_seconds, check_seed
 from tdcr.plants.files import PNG_MAGIC, check_replaceable, is_npz_artifact, output_dir, output_file, write_text_atomically
 from tdcr.estimation.fused import FusedObserver
-from tdcr.estimation.sim_assets import sim_calibration
 from tdcr.estimation.joint_data import JointDataset
 from tdcr.estimation.observers import VARIANTS, make_observer
 from tdcr.estimation.training import train_joint_model
 from tdcr.experiments.metrics import align, drift_mm_per_50s, fix_errors_deg, magnetic_errors, score
+from tdcr.experiments.sim_robot import sim_calibration
 from tdcr.plants.measurements import GroundTruth
 from tdcr.plants.robot import RobotConfig
 from tdcr.plants.sim import scenarios
@@ -113,7 +114,7 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
     config = config or RobotConfig()
     data = JointDataset.from_rig(collect(config, poses, 3, seed))
     model, report = train_joint_model(data, holdout_sessions=[2], epochs=60, seed=seed)
-    calibration = sim_calibration(config, model, robot_seed=seed, init_s=init_s, use_cache=False)
+    calibration = sim_calibration(config, model, robot=seed, use_cache=False)
     bar = None
     if progress:
         from tqdm import tqdm

@@ -31,10 +31,11 @@ class TrialRejected(RuntimeError):
     """The robot did not start straight enough for a trial (the paper's rejection rule)."""
 
 
-def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float, gains=None, robot_seed: int = 0,
+def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float, gains=None, height_map=None,
                     deadline: str = "count"):
     """The policy ``name`` for this robot (``gains``: PIDGains for the PID, a dict of HeightMPC weights for MPC;
-    ``deadline``: the MPC's, "count" on the simulated plant, "wall" on a real one)."""
+    ``height_map``: the MPC's identified model; ``deadline``: the MPC's, "count" on the simulated plant, "wall"
+    on a real one)."""
     if name not in CONTROLLERS:
         raise ValueError(f"height hold: expected a controller among {', '.join(CONTROLLERS)}, got {name!r}")
     if name == "pid":
@@ -43,36 +44,51 @@ def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float
         return HeightPID(gains, tendon=tendon, n_tendons=config.tendons.count, target_m=target_m)
     from tdcr.ctrl.mpc import HeightMPC
 
-    return HeightMPC(config, tendon=tendon, target_m=target_m, robot_seed=robot_seed, deadline=deadline, **(gains or {}))
+    return HeightMPC(config, tendon=tendon, target_m=target_m, height_map=height_map, deadline=deadline, **(gains or {}))
 
 
 def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, target_m: float = 0.040,
         load_at_s: float | None = 24.0, load_kg: float = 0.5, load_ramp_s: float = 0.5, tendon: int = 0,
-        n_modules: int = 8, seed: int = 0, robot_seed: int = 0, gains=None,
+        n_modules: int = 8, seed: int = 0, robot: int = 0, gains=None, model=None,
         out: str | Path | None = "runs/height-hold.mcap", plot: bool = True, progress: bool = False, env=None) -> dict:
     """Run one trial; return {"estimated": metrics, "true": metrics, ...} (units in the key names).
 
-    ``env``: an existing TendonRobotEnv to reuse; otherwise one is made.
+    ``env``: an existing TendonRobotEnv to reuse; otherwise simulated robot ``robot``'s is made.
+    ``model``: the MPC's identified model (an IdentifiedModel or its file, ``tdcr identify``); default: the
+    simulated robot's, identified from its excitation through the fused observer.
     """
-    if plant != "sim":
-        raise ValueError(f"height hold: expected plant 'sim', got {plant!r} (the hardware plant is not built yet)")
+    from tdcr.plants.factory import PLANT_KINDS, make_plant
+
+    if plant not in PLANT_KINDS:
+        raise ValueError(f"height hold: expected plant one of {', '.join(PLANT_KINDS)}, got {plant!r}")
+    if plant == "hardware":
+        make_plant(plant, RobotConfig(n_modules=n_modules))  # refused, naming what is missing
     seed = check_seed(seed)
-    robot_seed = check_seed(robot_seed, "robot_seed")
+    robot = check_seed(robot, "robot")
     tendon = check_int(tendon, "tendon", 0, 3)
     n_modules = check_int(n_modules, "n_modules", 1, 64)
     protocol = HeightHoldProtocol(target_m=target_m, seconds=seconds, load_at_s=load_at_s, load_kg=load_kg,
                                   load_ramp_s=load_ramp_s)
     import gymnasium as gym
 
-    from tdcr.ctrl.env import TendonRobotEnv
+    from tdcr.ctrl.identify import IdentifiedModel
+    from tdcr.experiments.sim_robot import height_hold_env, sim_identified_model
 
     if env is None:
-        env = TendonRobotEnv("height", n_modules=n_modules, target_height_m=target_m, robot_seed=robot_seed,
-                             active_tendons=(tendon,))
+        env = height_hold_env(robot, n_modules=n_modules, tendon=tendon, target_height_m=target_m)
     config = env.config
+    height_map = None
+    if controller == "mpc":
+        if model is None:
+            model = sim_identified_model(config, robot=env.robot, tendon=tendon)
+        elif not isinstance(model, IdentifiedModel):
+            model = IdentifiedModel.load(model, config.n_modules)
+        if model.tendon != tendon:
+            raise ValueError(f"height hold: expected a model identified on tendon {tendon}, got one of tendon {model.tendon}")
+        height_map = model.height_map
     # the simulated plant waits for the policy: an MPC solve that overruns its budget is kept (and counted),
     # so that a seeded run does not depend on the machine's load (docs/control.md)
-    policy = make_controller(controller, config, tendon, target_m, gains, robot_seed=env.robot_seed, deadline="count")
+    policy = make_controller(controller, config, tendon, target_m, gains, height_map=height_map, deadline="count")
     out_path = output_file(out, "out", suffix=".mcap") if out is not None else None
     png = plot_path(out_path) if plot and out_path is not None else None
     writer = None

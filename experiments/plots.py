@@ -123,3 +123,23 @@ def plot_height_hold(path: str | Path, t_s: np.ndarray, h_est_m: np.ndarray, h_t
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     return save_figure(fig, path)
+
+
+def plot_identified_models(path: str | Path, models: dict) -> Path:
+    """The MPC's reduced models side by side (e.g. identified from the estimate and from truth): the height map
+    g(s) with its lag and dead time, and each joint's bend against the pull."""
+    plt = _pyplot()
+    fig, (ax_h, ax_b) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True)
+    styles = ["-", "--", ":", "-."]
+    for k, (label, m) in enumerate(models.items()):
+        hm, bm = m.height_map, m.bend_map
+        ax_h.plot(hm.spool_rad, 1e3 * hm.height_m, styles[k % 4], color="black",
+                  label=f"{label}: tau {hm.lag_s:.2f} s, dead time {hm.dead_time_s:.2f} s")
+        for j in range(bm.n_joints):
+            ax_b.plot(bm.pull_rad, np.degrees(bm.bend_rad[:, j]), styles[k % 4], color=plt.cm.viridis(j / max(1, bm.n_joints - 1)),
+                      label=(f"{label}" if j == bm.n_joints - 1 else None))
+    ax_h.set(xlabel="spool position from the reference s (rad)", ylabel="tip height g(s) (mm)", title="height map")
+    ax_b.set(xlabel="pull (rad)", ylabel="joint bend (deg)", title="bend map (joint 1 dark ... tip light)")
+    ax_h.legend(fontsize=8)
+    ax_b.legend(fontsize=8)
+    return save_figure(fig, path)

@@ -54,7 +54,8 @@ def test_gymnasium_entry_points_and_benchmarks_name_tdcr_modules():
     from tdcr.benchmarks import REGISTRY
 
     for env_id in ("tdcr/HeightHold-v0", "tdcr/ShapeHold-v0"):
-        assert gym.registry[env_id].entry_point.startswith("tdcr.ctrl.")
+        # the simulated robot's files are made above ctrl/ (the boundary): the entry point lives in experiments
+        assert gym.registry[env_id].entry_point == "tdcr.experiments.sim_robot:make_env"
     assert all(module.startswith("tdcr.benchmarks.") for module, _ in REGISTRY.values())
 
 

@@ -16,6 +16,8 @@ and the two calibration sessions (docs/calibration.md), ordinary recordings that
 * ``iron-session``: the boards turned by hand in the Earth field, coils off (``plants/sim/iron_rig.py``).
 * ``init-window``: hanging still and straight for q^0, then eight bends in eight directions (each
   tendon alone, then each adjacent pair together), ~5 s each, with the coils pulsing.
+* ``loaded-session``: every tendon wound together in steps (co-contraction: the chain stays straight
+  and is squeezed by their summed tension), each level held while the coils pulse, then released.
 
 A scenario builds its plant and then drives it once per attitude frame, as
 the paper's operator did: the active spool tracks
@@ -41,7 +43,7 @@ NAMES = ("2d-curl", "2d-obstacle", "3d-curl", "3d-hand")
 #: one curled configuration held still
 DRIFT_NAMES = ("cyclic", "hold")
 #: the calibration sessions
-SESSION_NAMES = ("iron-session", "init-window")
+SESSION_NAMES = ("iron-session", "init-window", "loaded-session")
 #: every scenario by name
 ALL_NAMES = NAMES + DRIFT_NAMES + SESSION_NAMES
 #: the initialization window: still this long (q^0), then each stroke this long
@@ -118,6 +120,43 @@ class WindowProgram:
         plant.command(v)
 
 
+class CoContractionProgram:
+    """Every spool wound together to each level (rad from where it started), ramped at ``ramp_rad_s``, held
+    ``hold_s``; then unwound to the start. The antagonists' pulls cancel: the chain stays straight."""
+
+    def __init__(self, levels_rad: tuple[float, ...], still_s: float = 3.0, hold_s: float = 8.0,
+                 ramp_rad_s: float = 0.3) -> None:
+        self.levels_rad, self.still_s, self.hold_s, self.ramp_rad_s = levels_rad, still_s, hold_s, ramp_rad_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._start_rad: np.ndarray | None = None
+
+    def target_rad(self, t_s: float) -> float:
+        """The common winding (rad) at time t: a staircase of ramps and holds, then back to 0."""
+        t, level = t_s - self.still_s, 0.0
+        if t <= 0:
+            return 0.0
+        for target in (*self.levels_rad, 0.0):
+            ramp = abs(target - level) / self.ramp_rad_s
+            if t < ramp:
+                return level + np.sign(target - level) * self.ramp_rad_s * t
+            t -= ramp
+            level = target
+            if t < self.hold_s:
+                return level
+            t -= self.hold_s
+        return 0.0
+
+    def drive(self, plant, t_s: float, spool_position_rad: np.ndarray) -> None:
+        n = plant.config.tendons.count
+        if self._start_rad is None:
+            self._start_rad = np.array(spool_position_rad, dtype=float)
+            plant.set_torque_enabled(np.ones(n, dtype=bool))
+        rate = (self.target_rad(t_s + 0.05) - self.target_rad(t_s)) / 0.05
+        plant.command(rate + 4.0 * (self._start_rad + self.target_rad(t_s) - spool_position_rad))
+
+
 @dataclass(frozen=True)
 class IronSessionScenario:
     """The iron session: no physics of the chain, the boards in a hand (``plants/sim/iron_rig.py``)."""
@@ -166,7 +205,7 @@ class Scenario:
     obstacles: tuple[Box, ...]
     curl: CurlProgram | None
     hand: HandProgram | None
-    window: WindowProgram | None = None
+    window: WindowProgram | CoContractionProgram | None = None
 
     def make_plant(self, config: RobotConfig, seed: int, **kwargs) -> SimPlant:
         plant = SimPlant(config, seed=seed, planar=self.planar, obstacles=self.obstacles, **kwargs)
@@ -231,6 +270,11 @@ def build(name: str, config: RobotConfig, seed: int) -> Scenario | IronSessionSc
         return Scenario(name, True, obstacles, curl, None)
     if name == "iron-session":
         return IronSessionScenario()
+    if name == "loaded-session":
+        # the slack taken up, then 4, 8, 12 and 16 mm of tendon wound in (~3-12 N per tendon here)
+        slack_rad = config.tendons.initial_slack_m / config.spool.radius_m
+        levels = tuple(float(slack_rad + w / config.spool.radius_m) for w in (0.004, 0.008, 0.012, 0.016))
+        return Scenario(name, False, (), None, None, CoContractionProgram(levels))
     if name == "init-window":
         k = config.tendons.count
         strokes = tuple((i,) for i in range(k)) + tuple((i, (i + 1) % k) for i in range(k))

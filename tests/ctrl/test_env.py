@@ -20,7 +20,7 @@ def test_observation_is_the_observer_output_and_truth_stays_in_info():
     env = gym.make("tdcr/HeightHold-v0")
     obs, info = env.reset(seed=3)
     assert set(obs) == {"backbone_m", "directions", "tip_height_m", "spool_rad", "time_s", "target_height_m"}
-    assert {"true_tip_height_m", "true_backbone_m", "tendon_tension_N"} <= set(info)
+    assert {"true_tip_height_m", "true_backbone_m", "true_tendon_tension_N", "tendon_tension_N"} <= set(info)
     # hanging straight after the settle: estimate and truth agree, the spool sits at its reference
     assert abs(obs["tip_height_m"][0] - info["true_tip_height_m"]) < 0.003
     np.testing.assert_allclose(obs["spool_rad"], 0.0, atol=0.05)
@@ -57,13 +57,16 @@ def test_rewards_are_pure_functions_of_achieved_and_desired():
 def test_over_tension_terminates_with_its_reason_stops_the_spools_and_needs_a_reset():
     from gymnasium.error import ResetNeeded
 
-    env = TendonRobotEnv("height", n_modules=4, active_tendons=(0,), max_tension_N=1.0, observer="quaternion")
+    env = TendonRobotEnv("height", n_modules=4, active_tendons=(0,), max_tension_N=5.0, observer="quaternion")
     env.reset(seed=0)
     for _ in range(200):
         _, _, terminated, _, info = env.step(np.array([3.0, 0, 0, 0], dtype=np.float32))
         if terminated:
             break
-    assert terminated and "tension" in info["terminated_because"]
+    assert terminated and "tension" in info["terminated_because"] and "Present Current" in info["terminated_because"]
+    # measured, and in time: the physics was over the limit too, and not for more than a few frames unflagged
+    assert np.max(info["true_tendon_tension_N"]) > 4.0 and np.max(info["tendon_tension_N"]) > 5.0
+    assert info["true_over_tension_unflagged_s"] < 0.25
     assert np.all(env.plant.spools.goal_velocity_rad_s == 0.0)   # commanded to zero at termination
     with pytest.raises(ResetNeeded, match="expected reset"):
         env.step(np.array([3.0, 0, 0, 0], dtype=np.float32))
@@ -71,6 +74,10 @@ def test_over_tension_terminates_with_its_reason_stops_the_spools_and_needs_a_re
     env.reset(seed=1)
     env.step(np.array([1.0, 0, 0, 0], dtype=np.float32))
     assert env.plant.spools.goal_velocity_rad_s[0] == pytest.approx(1.0)
+    # hanging with the tendon slack, the current's noise (~1 N of tension per reading) never trips the limit
+    for _ in range(150):
+        _, _, terminated, _, _ = env.step(np.zeros(4, dtype=np.float32))
+        assert not terminated
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -81,7 +88,7 @@ def test_over_tension_terminates_with_its_reason_stops_the_spools_and_needs_a_re
     ({"settle_s": -1.0}, "settle_s: expected a finite number"),
     ({"settle_s": float("nan")}, "settle_s: expected a finite number"),
     ({"limit_hold_s": float("inf")}, "limit_hold_s: expected a finite number"),
-    ({"robot_seed": -1}, "robot_seed: expected an integer seed"),
+    ({"robot": -1}, "robot: expected an integer seed"),
 ])
 def test_numbers_that_would_switch_a_check_off_or_leave_the_space_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -100,8 +107,12 @@ def test_bad_arguments_and_actions_are_rejected():
         TendonRobotEnv("reach")
     with pytest.raises(ValueError, match="expected active tendons among 0..3"):
         TendonRobotEnv(active_tendons=(5,))
-    with pytest.raises(ValueError, match="the hardware plant is not built yet"):
-        TendonRobotEnv(plant="robot", observer="quaternion", n_modules=2).reset(seed=0)
+    with pytest.raises(ValueError, match="expected plant one of sim, hardware or a plant object, got 'robot'"):
+        TendonRobotEnv(plant="robot", observer="quaternion", n_modules=2)
+    with pytest.raises(ValueError, match="plant 'hardware': expected a robot driver, got none"):
+        TendonRobotEnv(plant="hardware", observer="quaternion", n_modules=2)
+    with pytest.raises(ValueError, match="the fused observer expects a joint model and a calibration"):
+        TendonRobotEnv(n_modules=2)  # built directly: the files are not made behind the caller's back
     env = TendonRobotEnv(n_modules=2, observer="quaternion")
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"expected a finite action of shape \(4,\)"):
@@ -148,7 +159,7 @@ def test_steps_need_a_reset_and_finite_actions_and_the_arguments_are_what_they_s
             TendonRobotEnv(n_modules=2, observer="quaternion", active_tendons=tendons)
     with pytest.raises(ValueError, match="compensate_compression: expected True or False"):
         TendonRobotEnv(n_modules=2, observer="quaternion", compensate_compression="no")
-    with pytest.raises(ValueError, match="hardware plant is not built yet"):
+    with pytest.raises(ValueError, match="expected plant one of sim, hardware"):
         TendonRobotEnv(n_modules=2, observer="quaternion", plant="hw")  # at once, not at the first reset
 
 

@@ -143,7 +143,7 @@ def test_shape_mpc_in_the_simulated_robot_reaches_a_reachable_target():
 
     env = gym.make("tdcr/ShapeHold-v0")
     obs, info = env.reset(seed=1)
-    mpc = ShapeMPC(env.unwrapped.config)
+    mpc = ShapeMPC(env.unwrapped.config, bend_map=env.unwrapped._model.bend_map)  # identified from the estimate
     target = obs["target_backbone_m"]
 
     def rmse(p):

@@ -37,13 +37,31 @@ def test_cost_adds_settling_recovery_overshoot_and_error():
 
 
 def test_a_local_study_runs_on_two_robots_and_resumes(tmp_path):
-    from tdcr.ctrl.tuning import tune
+    import optuna
 
-    first = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
-    again = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False)
+    from tdcr.ctrl.tuning import tune
+    from tdcr.experiments.sim_robot import height_hold_env
+
+    first = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False, make_env=height_hold_env)
+    again = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False, make_env=height_hold_env)
     assert first["trials_in_study"] == 1 and again["trials_in_study"] == 2
     assert (tmp_path / "local.db").exists()
-    assert again["best_value"] <= first["best_value"] and set(again["best_params"]) == {"kp", "ki", "kd"}
+    assert first["study"] == again["study"] == "local" and first["storage"] == again["storage"]
+    # the study as stored, read back without tune: the resumed run added its trial to the first one's
+    stored = optuna.load_study(study_name="local", storage=f"sqlite:///{(tmp_path / 'local.db').resolve()}")
+    trials = sorted(stored.trials, key=lambda t: t.number)
+    assert [t.state for t in trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    # the earlier trial is kept as it was: it is what the first run reported (its only trial, so its best)
+    assert trials[0].value == pytest.approx(first["best_value"], abs=5e-5)
+    assert trials[0].params == pytest.approx(first["best_params"], abs=5e-5)
+    # each trial ran both robots and scores their mean cost
+    for t in trials:
+        assert len(t.user_attrs["costs"]) == 2 and t.value == pytest.approx(np.mean(t.user_attrs["costs"]), rel=1e-12)
+    # the reported best is the study's, over both runs' trials (values and gains rounded to 4 decimals)
+    best = min(trials, key=lambda t: t.value)
+    assert again["best_value"] == pytest.approx(best.value, abs=5e-5)
+    assert set(again["best_params"]) == {"kp", "ki", "kd"}
+    assert again["best_params"] == pytest.approx(best.params, abs=5e-5)
 
 
 def _postgres_bin(name):

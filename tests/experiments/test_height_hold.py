@@ -33,17 +33,19 @@ def test_bad_protocol_arguments_are_rejected():
 
     with pytest.raises(ValueError, match="at least 40 s"):
         run(seconds=10.0, out=None)
-    with pytest.raises(ValueError, match="hardware plant is not built yet"):
+    with pytest.raises(ValueError, match="expected plant one of sim, hardware, got 'robot'"):
         run(plant="robot", out=None)
+    with pytest.raises(ValueError, match="plant 'hardware': expected a robot driver, got none"):
+        run(plant="hardware", out=None)
     with pytest.raises(ValueError, match="expected the load within the trial"):
         run(load_at_s=50.0, out=None)
 
 
 def test_mpc_reaches_the_target_faster_than_pid_with_less_overshoot():
-    from tdcr.ctrl.env import TendonRobotEnv
     from tdcr.experiments.height_hold import run
+    from tdcr.experiments.sim_robot import height_hold_env
 
-    env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,))
+    env = height_hold_env(0)
     pid = run(controller="pid", env=env, out=None)["true"]
     mpc_run = run(controller="mpc", env=env, out=None)
     mpc = mpc_run["true"]
@@ -56,10 +58,10 @@ def test_mpc_reaches_the_target_faster_than_pid_with_less_overshoot():
 
 def test_without_the_compression_model_the_loaded_tip_reads_low():
     """The paper's fixed-length chain under ~20 N of tendon tension: the true tip ends mm above the estimate."""
-    from tdcr.ctrl.env import TendonRobotEnv
     from tdcr.experiments.height_hold import run
+    from tdcr.experiments.sim_robot import height_hold_env
 
-    env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,), compensate_compression=False)
+    env = height_hold_env(0, compensate_compression=False)
     r = run(env=env, out=None)
     gap = r["true"]["steady_state_mm"] - r["estimated"]["steady_state_mm"]
     assert 1.5 < gap < 6.0
@@ -68,10 +70,10 @@ def test_without_the_compression_model_the_loaded_tip_reads_low():
 def test_a_seeded_mpc_height_hold_gives_the_same_metrics_beside_cpu_load():
     """The MPC's budget (set at its median solve time, so that many solves overrun) must not change a simulated run:
     the simulated plant waits for the policy, so late solves are kept and counted (deadline "count")."""
-    from tdcr.ctrl.env import TendonRobotEnv
     from tdcr.experiments.height_hold import run
+    from tdcr.experiments.sim_robot import height_hold_env
 
-    env = TendonRobotEnv("height", n_modules=8, active_tendons=(0,))
+    env = height_hold_env(0)
     quiet = run(controller="mpc", env=env, out=None, seed=3, gains={"budget_s": 0.002})
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:

@@ -69,7 +69,7 @@ def test_drift_recordings_cycle_and_hold(config):
 
 
 def test_unknown_scenario_is_named_in_the_error(config):
-    with pytest.raises(ValueError, match="expected one of 2d-curl, 2d-obstacle, 3d-curl, 3d-hand, cyclic, hold, iron-session, init-window, got 'curl'"):
+    with pytest.raises(ValueError, match="expected one of 2d-curl, 2d-obstacle, 3d-curl, 3d-hand, cyclic, hold, iron-session, init-window, loaded-session, got 'curl'"):
         scenarios.build("curl", config, 0)
 
 
