@@ -33,13 +33,33 @@ def test_proportional_loop_around_an_integrator_decays_geometrically():
 
 
 def test_integral_accumulates_only_inside_the_band():
+    """dI_h/dt = e 1{|e| < 10 mm} (eq:pid; PIDGains.band_m): pinned 0.5 mm either side of the edge, both signs."""
+    assert PIDGains().band_m == 0.010
     pid = HeightPID(PIDGains(kp=0.0, ki=1.0, kd=0.0), target_m=0.040)
     for k in range(10):
-        pid.command(k * DT, 0.0, 1.0)       # e = 40 mm: outside the 10 mm band
+        pid.command(k * DT, 0.0, 1.0)       # e = 40 mm: far outside
     assert pid.integral_m_s == 0.0
-    for k in range(10, 30):
-        pid.command(k * DT, 0.035, 1.0)     # e = 5 mm: inside
-    assert pid.integral_m_s == pytest.approx(0.005 * 20 * DT)  # rectangle rule: e at each step times its dt
+    for k in range(10, 20):
+        pid.command(k * DT, 0.0295, 1.0)    # e = +10.5 mm: just outside
+    for k in range(20, 30):
+        pid.command(k * DT, 0.0505, 1.0)    # e = -10.5 mm (overshoot): just outside
+    assert pid.integral_m_s == 0.0
+    for k in range(30, 50):
+        pid.command(k * DT, 0.0305, 1.0)    # e = +9.5 mm: just inside
+    assert pid.integral_m_s == pytest.approx(0.0095 * 20 * DT, rel=1e-9)  # rectangle rule: e at each step times its dt
+    for k in range(50, 60):
+        pid.command(k * DT, 0.0495, 1.0)    # e = -9.5 mm: just inside, integrates down
+    assert pid.integral_m_s == pytest.approx(0.0095 * 10 * DT, rel=1e-9)
+
+
+def test_the_integration_band_is_the_gains_band():
+    pid = HeightPID(PIDGains(kp=0.0, ki=1.0, kd=0.0, band_m=0.020), target_m=0.040)
+    for k in range(11):
+        pid.command(k * DT, 0.025, 1.0)     # e = 15 mm: inside a 20 mm band
+    assert pid.integral_m_s == pytest.approx(0.015 * 10 * DT, rel=1e-9)
+    pid.command(11 * DT, 0.0195, 1.0)       # e = 20.5 mm: outside it
+    assert pid.integral_m_s == pytest.approx(0.015 * 10 * DT, rel=1e-9)
+
 
 def test_filtered_derivative_of_a_ramp_approaches_its_slope():
     """h = c t through the first-order filter: h_dot_f,k = c (1 - a^k), a = tau / (tau + dt)."""

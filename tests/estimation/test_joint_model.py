@@ -5,7 +5,7 @@ import pytest
 
 from tdcr.estimation.joint_data import CSV_COLUMNS, JointDataset
 from tdcr.estimation.joint_model import M_E, JointModel
-from tdcr.estimation.training import angular_errors_deg, torch_forward, train_joint_model
+from tdcr.estimation.training import angular_errors_deg, train_joint_model
 from tdcr.plants.sim.training_rig import collect, fibonacci_cap_cells, hinge_angles, sample_cap
 from scipy.spatial.transform import Rotation
 
@@ -16,8 +16,33 @@ def rig_data(config):
 
 
 @pytest.fixture(scope="module")
-def trained(rig_data):
-    return train_joint_model(rig_data, holdout_sessions=[3], epochs=40, seed=0)
+def training(rig_data):
+    """(model, report, net): what train_joint_model returns and the torch network it trained.
+
+    train_joint_model keeps its network to itself; torch's global forward hook catches the module that
+    training runs (the optimizer updates it in place, so after training it holds the trained weights).
+    """
+    import torch
+    from torch.nn.modules.module import register_module_forward_hook
+
+    nets: list[torch.nn.Module] = []
+
+    def keep(module, args, output):
+        if isinstance(module, torch.nn.Sequential) and not any(module is n for n in nets):
+            nets.append(module)
+
+    handle = register_module_forward_hook(keep)
+    try:
+        model, report = train_joint_model(rig_data, holdout_sessions=[3], epochs=40, seed=0)
+    finally:
+        handle.remove()
+    assert len(nets) == 1, f"expected training to run one network, caught {len(nets)}"
+    return model, report, nets[0]
+
+
+@pytest.fixture(scope="module")
+def trained(training):
+    return training[:2]
 
 
 def test_cap_sampling_is_uniform_in_cos_colatitude_and_fills_its_cells():
@@ -58,9 +83,23 @@ def test_held_out_sessions_are_predicted_within_the_papers_error(trained):
     assert report.holdout_p95_deg < 8.0
 
 
-def test_numpy_forward_pass_equals_torch(trained, rig_data):
-    model, _ = trained
-    np.testing.assert_allclose(model.predict(rig_data.dB_S[:200]), torch_forward(model, rig_data.dB_S[:200]), atol=1e-12)
+def test_numpy_forward_pass_equals_torch(training, rig_data):
+    """The numpy f is the network training produced: the same outputs as the trained torch module itself."""
+    import torch
+
+    model, _, net = training
+    # the input scaling is the training sessions' (sessions 0-2; session 3 held out), unit fields
+    train, _ = rig_data.split([3])
+    unit = train.dB_S / np.linalg.norm(train.dB_S, axis=1, keepdims=True)
+    np.testing.assert_allclose(model.input_mean, unit.mean(axis=0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.input_std, unit.std(axis=0), rtol=1e-6)
+    # training and held-out fields through both
+    dB = np.concatenate([rig_data.dB_S[:200], rig_data.dB_S[rig_data.session == 3][:200]])
+    x = dB / np.linalg.norm(dB, axis=1, keepdims=True)
+    with torch.no_grad():
+        out = net(torch.tensor((x - model.input_mean) / model.input_std, dtype=torch.float64))
+        expected = torch.nn.functional.normalize(out, dim=1).numpy()
+    np.testing.assert_allclose(model.predict(dB), expected, rtol=0, atol=1e-12)
     one = model.predict(rig_data.dB_S[0])
     assert one.shape == (3,) and np.linalg.norm(one) == pytest.approx(1.0)
     # f removes the amplitude: a weaker pulse predicts the same axis

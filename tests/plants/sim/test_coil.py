@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -13,16 +15,48 @@ def fast(config):
     return fast_field_for(config)
 
 
+#: eq:coil, r(phi) = R0 [1 + sum_k alpha_k cos(k phi + beta_k)] with the paper's alpha = (0.085, 0.100, 0.050) and
+#: beta = (0.5, 0.2, -0.4) rad, worked out once outside the code for R0 = 18 mm: (phi rad, r m, r with beta's sign
+#: flipped m)
+EQ_COIL_R0_18MM = [
+    (0.0, 2.193577605441e-02, 2.193577605441e-02),  # cos is even: at phi = 0 beta's sign cannot show
+    (np.pi / 3, 1.601539312348e-02, 1.790527856690e-02),
+    (2.0, 1.658979008046e-02, 1.757835246399e-02),
+    (4.5, 1.745415458005e-02, 1.575141267145e-02),
+]
+#: the top layer's first turn, the same formula with R0 = 18 mm - 0.508 mm phi / (2 pi) (constant pitch), at its
+#: vertices j = 0, 16, 31, 69 of 96 per turn (phi = 2 pi j / 96: 0, pi/3 and the vertices nearest 2 and 4.5 rad)
+EQ_COIL_FIRST_TURN = [
+    (0, 2.193577605441e-02, 2.193577605441e-02),
+    (16, 1.594006145953e-02, 1.782105744178e-02),
+    (31, 1.655047559552e-02, 1.742749478085e-02),
+    (69, 1.708892692345e-02, 1.537640850716e-02),
+]
+EQ_COIL_RTOL = 1e-9  # the numbers above carry 13 significant digits
+
+
 def test_trace_follows_eq_coil(config):
-    coil = config.coil
+    # the numbers assume the 18 mm outer radius, the 10 mil + 10 mil pitch and 96 vertices per turn; alpha and
+    # beta stay the config's, so a default that strays from the paper's fails here
+    coil = dataclasses.replace(config.coil, outer_radius_m=0.018, pitch_m=0.000508, points_per_turn=96)
+    phi = np.array([row[0] for row in EQ_COIL_R0_18MM])
+    expected = np.array([row[1] for row in EQ_COIL_R0_18MM])
+    flipped = np.array([row[2] for row in EQ_COIL_R0_18MM])
+    np.testing.assert_allclose(trace_radius(phi, 0.018, coil), expected, rtol=EQ_COIL_RTOL, atol=0.0)
+    # the polyline itself: R0 is the outer radius at phi = 0 and shrinks by one pitch per turn
     top, bottom = trace_vertices_C(coil)
-    phi = np.arctan2(top[:, 1], top[:, 0])
-    r = np.hypot(top[:, 0], top[:, 1])
-    # the first turn starts at the outer radius R0 and follows r(phi) = R0 [1 + sum alpha_k cos(k phi + beta_k)]
-    first = slice(0, coil.points_per_turn // 4)
-    unwrapped = np.unwrap(phi[first])
-    base = coil.outer_radius_m - coil.pitch_m * unwrapped / (2 * np.pi)
-    np.testing.assert_allclose(r[first], trace_radius(unwrapped, base, coil), rtol=1e-12)
+    vertex = np.array([row[0] for row in EQ_COIL_FIRST_TURN])
+    on_trace = np.array([row[1] for row in EQ_COIL_FIRST_TURN])
+    flipped_trace = np.array([row[2] for row in EQ_COIL_FIRST_TURN])
+    off_angle = np.arctan2(top[vertex, 1], top[vertex, 0]) - 2 * np.pi * vertex / 96
+    np.testing.assert_allclose(np.sin(off_angle), 0.0, atol=1e-12)  # each vertex sits at its polar angle
+    assert np.all(np.cos(off_angle) > 0)
+    r_top = np.hypot(top[vertex, 0], top[vertex, 1])
+    np.testing.assert_allclose(r_top, on_trace, rtol=EQ_COIL_RTOL, atol=0.0)
+    # a flipped beta would not pass: away from phi = 0 it moves the trace by 1-2 mm, far above 1e5 x the tolerance
+    assert np.all(np.abs(flipped[1:] - expected[1:]) > 0.5e-3)
+    assert np.all(np.abs(trace_radius(phi[1:], 0.018, coil) - flipped[1:]) > 1e5 * EQ_COIL_RTOL * flipped[1:])
+    assert np.all(np.abs(r_top[1:] - flipped_trace[1:]) > 1e5 * EQ_COIL_RTOL * flipped_trace[1:])
     assert top[0, 2] == pytest.approx(coil.board_thickness_m / 2) and bottom[0, 2] == pytest.approx(-coil.board_thickness_m / 2)
     # both layers circulate the same way, so the moment is along +z and close to
     # current x enclosed area summed over all turns of both layers

@@ -69,9 +69,18 @@ def test_a_tip_load_lowers_the_tip_and_removing_it_restores_it(config):
         plant.attach_tip_load(-1.0)
 
 
-def test_single_joint_static_equilibrium(config):
-    """N = 1, no twist or compression: k theta + m g (L/2) sin theta = sum_k T_k * moment arm_k."""
+@pytest.mark.parametrize("module_mass_kg", [None, 1.0], ids=["paper-module", "heavy-module"])
+def test_single_joint_static_equilibrium(config, module_mass_kg):
+    """N = 1, no twist or compression: k theta + m g (L/2) sin theta = sum_k T_k * moment arm_k.
+
+    The module's centre of mass hangs L/2 below its pivot (midway to the next pivot). With the paper's 20 g
+    module gravity's share (~0.7 mN m at 14 deg) is within the friction slack, so a second case weights the
+    module to 1 kg: gravity then carries more of the tendon's torque than the neck does, and a centre of mass
+    anywhere but L/2 below the pivot misses the balance by tens of mN m.
+    """
     cfg = quiet(config.with_modules(1), twist=False, axial_compression=False, manufacturing_spread=False)
+    if module_mass_kg is not None:
+        cfg = dataclasses.replace(cfg, module_mass_kg=module_mass_kg)
     plant = SimPlant(cfg, seed=0, planar=True)
     wind(plant, 0, 0.5, 1.5, free_others=True)
     truth = last_truth(plant.run_until(plant.time_s + 4.0))
@@ -90,10 +99,14 @@ def test_single_joint_static_equilibrium(config):
         angle = 2 * np.pi * k / cfg.tendons.count
         torque += -tension * (length(theta + 1e-6, angle) - length(theta - 1e-6, angle)) / 2e-6
     m, L = cfg.module_mass_kg, cfg.pivot_spacing_m
-    restoring = cfg.joint_stiffness_Nm_per_rad * theta + m * 9.81 * (L / 2) * np.sin(theta)
+    elastic = cfg.joint_stiffness_Nm_per_rad * theta
+    gravity = m * 9.81 * (L / 2) * np.sin(theta)
     assert abs(theta) > np.radians(5)
+    if module_mass_kg is not None:
+        assert abs(gravity) > abs(elastic)  # the case is gravity's: ~31 mN m against the neck's ~26 mN m
+        assert abs(gravity) > 20 * 1.5 * cfg.tendons.joint_friction_Nm
     # joint friction (0.4 mN m) is the slack
-    assert torque == pytest.approx(restoring, abs=1.5 * cfg.tendons.joint_friction_Nm)
+    assert torque == pytest.approx(elastic + gravity, abs=1.5 * cfg.tendons.joint_friction_Nm)
 
 
 def test_joint_friction_holds_a_hysteresis_loop(config):

@@ -45,25 +45,26 @@ def test_manufacturing_spread_switch(config):
 
 
 def test_motor_stray_field_moves_with_the_spool_only_when_on(config):
-    from tdcr.plants.sim.fast_sensors import ambient_field_S
-    from tdcr.plants.sim.plant import MOTOR_GEAR_RATIO
+    """The field the plant puts at two magnetometers, with every spool at 0 and then at 0.3 rad, no coil on.
 
+    Read off each plant as built (its own switch, dipole and motors), not from an argument the test passes.
+    """
+    boards = np.array([1, 2])
+    changes = {}
     for on in (True, False):
         plant = SimPlant(quiet(config, motor_stray_field=on), seed=3)
-        boards = [1, 2]
-        p_W = plant.data.site_xpos[plant.index.board_site_ids[boards]]
-        R = plant.data.site_xmat[plant.index.board_site_ids[boards]].reshape(-1, 3, 3)
-        dipole = config.realism.motor_dipole_A_m2 if on else 0.0
+        assert plant.mags.pulse[0] < 0  # no coil pulse yet: the field is Earth's and the motors'
+        lay = plant.index.sensors
 
-        def field(spool):
-            return ambient_field_S(p_W, R, plant.spread.mag_offset_S[boards], spool, plant.motor_pos_W,
-                                   plant._motor_radial, MOTOR_GEAR_RATIO, dipole, plant.earth_W)
+        def field(spool_rad):
+            rows = np.tile(plant.data.sensordata, (len(boards), 1))  # the resting chain, one row per board
+            rows[:, lay.spool_pos] = spool_rad * plant.config.spool.radius_m  # the slider carries the spool angle
+            return plant._true_fields_S(boards, rows, np.zeros(len(boards)))
 
-        change = np.linalg.norm(field(np.zeros((2, 4))) - field(np.full((2, 4), 0.3)), axis=1)
-        if on:
-            assert 0.5e-6 < change[0] < 30e-6 and change[1] < change[0]  # a few uT near the base, falling off
-        else:
-            assert change.max() == 0.0
+        changes[on] = np.linalg.norm(field(0.0) - field(0.3), axis=1)
+    on, off = changes[True], changes[False]
+    assert 0.5e-6 < on[0] < 30e-6 and on[1] < on[0]  # a few uT near the base, falling off
+    assert off.max() == 0.0
 
 
 def test_planar_and_realism_off_models_have_fewer_dofs(config):
