@@ -37,7 +37,7 @@ from gymnasium.error import ResetNeeded
 from scipy.spatial.transform import Rotation
 
 from tdcr.estimation.chain import joint_bends_rad
-from tdcr.estimation.compression import LinkCompression, tension_from_current_N
+from tdcr.estimation.compression import tension_from_current_N
 from tdcr.estimation.estimate import Estimate
 from tdcr.plants.checks import check_real, check_seed
 from tdcr.plants.factory import PLANT_KINDS, PLANT_METHODS, make_plant
@@ -241,7 +241,8 @@ class TendonRobotEnv(gym.Env):
             from tdcr.estimation.magnetic import MagneticObserver
 
             cal = self._calibration
-            found = (cal.metadata.get("quality") or {}).get("headings", "shared")
+            quality = cal.metadata.get("quality")
+            found = quality.get("headings", "shared") if isinstance(quality, dict) else "shared"
             if found != "shared":
                 raise ValueError(f"env: expected a calibration whose boards share one heading origin (powered together), "
                                  f"got one that found them {found}: the env fits no per-episode heading origins")
@@ -249,12 +250,9 @@ class TendonRobotEnv(gym.Env):
             # boards powered together at each reset: the saved A_i, one shared origin, q^0 captured hanging straight;
             # the links shortened by the tendons' tension (the servos' current) when the calibration measured
             # the joints' axial stiffness (a loaded session)
-            compression = None
-            if self.compensate_compression and cal.axial_stiffness_N_per_m is not None:
-                sp = self.config.spool
-                compression = LinkCompression(cal.axial_stiffness_N_per_m, sp.radius_m, sp.torque_constant_Nm_per_A)
             return cls.from_calibration(self.config.n_boards, self.config.pivot_spacing_m, self._joint_model, cal,
-                                        headings="shared", compression=compression)
+                                        headings="shared",
+                                        spool=self.config.spool if self.compensate_compression else None)
         from tdcr.estimation.observers import make_observer
 
         return make_observer(spec, self.config)
@@ -336,9 +334,12 @@ class TendonRobotEnv(gym.Env):
                     self.record_sink(r)
                 if isinstance(r, SpoolState):
                     self._spool = np.asarray(r.position_rad, dtype=float)
+                    current = np.asarray(r.current_A, dtype=float)
+                    if not np.all(np.isfinite(current)):  # fail closed: a tension limit that cannot be read is a fault
+                        raise ValueError(f"a servo reported a non-finite Present Current at t = {r.t_s:.3f} s "
+                                         f"({current.tolist()}): the tension limit cannot be checked")
                     # the servos' current smoothed over ~0.1 s (5 readings): one reading's noise is ~1 N of tension
-                    self._current_A = self._current_A + CURRENT_SMOOTHING * (np.asarray(r.current_A, dtype=float)
-                                                                             - self._current_A)
+                    self._current_A = self._current_A + CURRENT_SMOOTHING * (current - self._current_A)
                 elif isinstance(r, GroundTruth):
                     self._truth_for_info(r)
                     continue  # the one path of ground truth: into info, never to the observer

@@ -20,7 +20,9 @@ from tdcr.estimation.calibrate import CalibrationRefused
 from tdcr.estimation.coil_field import CoilFieldExtractor
 from tdcr.estimation.compression import tension_from_current_N
 from tdcr.plants.coil import neighbour_rest_point_C, reference_field_C
-from tdcr.plants.measurements import SpoolState
+from scipy.spatial.transform import Rotation
+
+from tdcr.plants.measurements import AttitudeFrame, SpoolState
 from tdcr.plants.robot import RobotConfig
 
 #: the loaded session must span this much summed tension, and give each fitted joint this many pulses
@@ -28,6 +30,10 @@ MIN_TENSION_SPAN_N = 10.0
 MIN_PULSES = 6
 #: the servos' current smoothed per reading (~0.1 s at 50 Hz), as the observer does
 CURRENT_SMOOTHING = 0.2
+#: the chain must stay this straight (every board's tilt from the vertical), and the joints' fitted
+#: stiffness agree within this factor between its quartiles
+MAX_TILT_RAD = np.radians(5.0)
+MAX_SCATTER = 2.0
 
 
 def field_growth_per_m(config: RobotConfig, step_m: float = 1e-4) -> float:
@@ -62,17 +68,29 @@ def fit_axial_stiffness(records, config: RobotConfig, iron_W: np.ndarray | None 
     coil = CoilFieldExtractor(n)
     sp = config.spool
     current = None
+    max_tilt, tilted = 0.0, (0, 0.0)
     rows: list[tuple[int, float, float]] = []
     for r in records:
         if isinstance(r, SpoolState):
             c = np.asarray(r.current_A, dtype=float)
+            if not np.all(np.isfinite(c)):  # an unreadable current: this reading is skipped
+                continue
             current = c if current is None else current + CURRENT_SMOOTHING * (c - current)
+        if isinstance(r, AttitudeFrame):  # the chain must stay straight: each board's tilt from the vertical
+            z = Rotation.from_quat(r.quat_xyzw).apply([0.0, 0.0, 1.0])
+            tilt = np.arccos(np.clip(np.abs(z[:, 2]), -1.0, 1.0))
+            if np.all(np.isfinite(tilt)) and np.max(tilt) > max_tilt:
+                max_tilt, tilted = float(np.max(tilt)), (int(np.argmax(tilt)), r.t_s)
         pulse = coil.update(r)
         if pulse is not None and pulse.ok and current is not None and 1 <= pulse.receiver < n:
             tension = float(np.sum(tension_from_current_N(current, sp.radius_m, sp.torque_constant_Nm_per_A)))
             rows.append((pulse.receiver, tension, float(np.log(np.linalg.norm(W[pulse.receiver] @ pulse.dB_S)))))
     if not rows:
         raise CalibrationRefused("loaded session: expected coil pulses and spool states with Present Current, got none")
+    if max_tilt > MAX_TILT_RAD:
+        raise CalibrationRefused(f"loaded session: expected the chain straight throughout (every tendon wound together), "
+                                 f"got board {tilted[0]} tilted {np.degrees(max_tilt):.1f} deg from the vertical at "
+                                 f"t = {tilted[1]:.2f} s: bending changes the coil field too")
     a = np.array(rows)
     span = float(np.ptp(a[:, 1]))
     if span < MIN_TENSION_SPAN_N:
@@ -91,4 +109,8 @@ def fit_axial_stiffness(records, config: RobotConfig, iron_W: np.ndarray | None 
     if len(good) < max(1, (n - 1) // 2):
         raise CalibrationRefused(f"loaded session: the coil field grew with the tension on {len(good)} of {n - 1} joints, "
                                  "expected most: was the chain straight and every tendon wound together?")
+    q25, q75 = np.percentile(good, [25, 75])
+    if q75 > MAX_SCATTER * q25:
+        raise CalibrationRefused(f"loaded session: the joints' stiffness disagrees (quartiles {q25:.0f} and {q75:.0f} N/m, "
+                                 f"expected within a factor {MAX_SCATTER:g}): the session did not squeeze them alike")
     return AxialFit(float(np.median(good)), k, span, len(a), g)

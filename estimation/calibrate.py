@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tdcr.estimation.calibration import IronCalibration, fit_ellipsoid
+from tdcr.estimation.capture import CaptureCheck, check_capture
 from tdcr.plants.measurements import AttitudeFrame, Record
 
 #: a board counts as turning above this angular speed (its readings then sample new attitudes)
@@ -134,10 +135,6 @@ def fit_iron_session(records, n_boards: int, field_T: float) -> list[IronFit]:
 
 
 # --- the initialization window -------------------------------------------------------------------
-#: q^0 capture: the robot must be still (every board's rate and attitude scatter) and straight (tilt)
-CAPTURE_MAX_RATE_RAD_S = 0.05
-CAPTURE_MAX_SPREAD_RAD = np.radians(0.5)
-CAPTURE_MAX_TILT_RAD = np.radians(5.0)
 #: the fewest window pulses per joint, and the worst acceptable alignment (RMS angle, parameter std)
 MIN_WINDOW_PULSES = 8
 MAX_ALIGNMENT_RMS_RAD = np.radians(8.0)
@@ -147,55 +144,6 @@ SIGMA_M_BOUNDS_RAD = (np.radians(1.0), np.radians(15.0))
 SIGMA_B_BOUNDS = (2e-4, 2e-2)
 #: lags (in pulses of one joint) over which the drift density is regressed
 DRIFT_LAGS = (1, 2, 3, 4, 5)
-
-
-@dataclass(frozen=True)
-class CaptureCheck:
-    """How still and straight the robot was while q^0 was captured."""
-
-    frames: int
-    max_rate_rad_s: float     # the largest board angular speed (gyro)
-    max_spread_rad: float     # the largest angle of a frame's attitude from the capture's mean, any board
-    max_tilt_rad: float       # the largest board tilt from the vertical (the Game Rotation Vector's tilt)
-    tilted_board: int
-
-    def problems(self) -> list[str]:
-        out = []
-        if self.max_rate_rad_s > CAPTURE_MAX_RATE_RAD_S or self.max_spread_rad > CAPTURE_MAX_SPREAD_RAD:
-            out.append(f"the robot moved during the q^0 capture (boards turned at up to {self.max_rate_rad_s:.3f} rad/s "
-                       f"and {np.degrees(self.max_spread_rad):.2f} deg, expected <= {CAPTURE_MAX_RATE_RAD_S} rad/s and "
-                       f"{np.degrees(CAPTURE_MAX_SPREAD_RAD):.1f} deg): let it hang still before the window")
-        if self.max_tilt_rad > CAPTURE_MAX_TILT_RAD:
-            out.append(f"the robot was not straight during the q^0 capture (board {self.tilted_board} tilted "
-                       f"{np.degrees(self.max_tilt_rad):.1f} deg from the vertical, expected <= "
-                       f"{np.degrees(CAPTURE_MAX_TILT_RAD):.0f} deg): release every tendon and let it hang")
-        return out
-
-    def as_dict(self) -> dict:
-        return {"frames": self.frames, "max_rate_rad_s": round(self.max_rate_rad_s, 4),
-                "max_spread_deg": round(float(np.degrees(self.max_spread_rad)), 3),
-                "max_tilt_deg": round(float(np.degrees(self.max_tilt_rad)), 2), "tilted_board": self.tilted_board}
-
-
-def check_capture(frames: list[AttitudeFrame]) -> CaptureCheck:
-    """Stillness and straightness of the frames q^0 is captured from (the first ``capture_s`` of the window)."""
-    from scipy.spatial.transform import Rotation
-
-    from tdcr.estimation.chain import mean_rotation
-
-    if not frames:
-        raise CalibrationRefused("initialization window: expected attitude frames, got none")
-    q = np.array([f.quat_xyzw for f in frames])                       # (k, boards, 4)
-    rate = max(float(np.max(np.linalg.norm(f.gyro_S, axis=1))) for f in frames)
-    mean = mean_rotation(q)
-    scatter = 0.0
-    for f in q:
-        scatter = max(scatter, float(np.max((Rotation.from_quat(f) * Rotation.from_quat(mean).inv()).magnitude())))
-    # a Game Rotation Vector's tilt is referenced to gravity: board z from the vertical (the mount's few tenths
-    # of a degree included)
-    z = Rotation.from_quat(mean).apply([0.0, 0.0, 1.0])
-    tilt = np.arccos(np.clip(np.abs(z[:, 2]), -1.0, 1.0))
-    return CaptureCheck(len(frames), rate, scatter, float(np.max(tilt)), int(np.argmax(tilt)))
 
 
 @dataclass(frozen=True)
@@ -290,6 +238,8 @@ def calibrate_window(records, model, iron_W: np.ndarray, n_boards: int, pivot_sp
             if r.t_s - t_first < capture_s:
                 capture.append(r)
         obs.update(r)
+    if not capture:
+        raise CalibrationRefused("initialization window: expected attitude frames, got none")
     check = check_capture(capture)
     problems = check.problems()
     counts = obs.window_pulses
@@ -320,7 +270,9 @@ def calibrate_window(records, model, iron_W: np.ndarray, n_boards: int, pivot_sp
     # the initial variance: the chain starts right (q^0 captured straight) up to what the calibration leaves
     # uncertain in a fix at the window's poses (and, with per-board origins, in each origin)
     fix_std = [f.fix_std_rad for f in obs.alignment_fits if f is not None]
-    origin_std = [f.param_std_rad[-1] for f in obs.alignment_fits if f is not None and len(f.param_std_rad) == 4]
+    # the heading offset is the parameter after A's three (then the drift, when fitted)
+    origin_std = [min(float(f.param_std_rad[3]), np.pi) for f in obs.alignment_fits
+                  if f is not None and len(f.param_std_rad) >= 4]
     p0 = P0_RAD2 + (float(np.median(fix_std)) ** 2 if fix_std else 0.0) + (
         float(np.median(origin_std)) ** 2 if origin_std and obs.headings_found == "apart" else 0.0)
     return WindowFit(obs.align.copy(), obs.heading.copy(), np.array(obs.chain.q0), obs.headings_found,

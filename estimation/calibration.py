@@ -23,6 +23,8 @@ from tdcr.plants.files import is_npz_artifact, read_npz_artifact, require_file, 
 CALIBRATION_FORMAT_VERSION = 2
 #: the file's "kind" in its metadata (a joint model is refused as a calibration, and the reverse)
 CALIBRATION_KIND = "robot_calibration"
+#: an iron correction's gains (W's eigenvalues) outside these are no magnetometer's
+LIMITS_IRON_GAIN = (0.2, 5.0)
 
 
 @dataclass(frozen=True)
@@ -75,7 +77,7 @@ def about_z(psi_rad) -> Rotation:
     return Rotation.from_rotvec(psi[..., None] * np.array([0.0, 0.0, 1.0]))
 
 
-def parent_frame_targets(Q_parent: np.ndarray, u_q: np.ndarray, dpsi_rad: float = 0.0) -> np.ndarray:
+def parent_frame_targets(Q_parent: np.ndarray, u_q: np.ndarray, dpsi_rad: float | np.ndarray = 0.0) -> np.ndarray:
     """The child's direction in the parent board's own frame, (k, 3): Q_{i-1}^T Rz(-dpsi) u_i^q.
 
     A board whose heading origin is psi reports Q = Rz(psi) Q_true, and its
@@ -100,6 +102,7 @@ class AlignmentFit:
     param_std_rad: np.ndarray
     pulses: int
     fix_std_rad: float = 0.0
+    heading_drift_share: float = 0.0   # the child's heading drift per rad of its travel, when fitted
 
     @property
     def worst_std_deg(self) -> float:
@@ -116,7 +119,9 @@ def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
 
 def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, *, W: np.ndarray | None = None,
                          A: np.ndarray | None = None, fit_heading: bool = False,
-                         prior_A_rad: float = np.radians(5.0), loss: str = "soft_l1") -> AlignmentFit:
+                         prior_A_rad: float = np.radians(5.0), loss: str = "soft_l1",
+                         travel_rad: np.ndarray | None = None, known_dpsi_rad: np.ndarray | None = None,
+                         prior_drift: float = 0.01) -> AlignmentFit:
     """A_i and/or the heading-origin offset psi_i - psi_{i-1} from one joint's initialization-window pulses.
 
     Minimizes the angle between M_e f(A W dB) and the child's direction in the
@@ -146,6 +151,10 @@ def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.
 
     loss : scipy's robust loss on the angular residuals ("soft_l1": a pulse that a stray field or a
         contact bent weighs like its angle only up to ~3 deg, then less; "linear": plain least squares)
+    travel_rad : (k,) the child board's accumulated angular travel at each pulse; with ``fit_heading`` the
+        offset then drifts, dpsi_k = dpsi + d travel_k + known_dpsi_k, and the drift share d (a Game Rotation
+        Vector's ~0.65 % of travel, its own sign per board; prior |d| ~ ``prior_drift``) is fitted too
+    known_dpsi_rad : (k,) a known part of the offset at each pulse (minus the parent's own drift)
 
     Returns
     -------
@@ -162,31 +171,48 @@ def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.
     fit_A = A is None
     if not fit_A and not fit_heading:
         raise ValueError("alignment: nothing to fit (A given and fit_heading False)")
-    # the prior weighs |A| against the angular residuals (a few degrees each)
+    fit_drift = fit_heading and travel_rad is not None
+    travel = np.zeros(len(x)) if travel_rad is None else np.asarray(travel_rad, dtype=float)
+    known = np.zeros(len(x)) if known_dpsi_rad is None else np.asarray(known_dpsi_rad, dtype=float)
+    if travel.shape != (len(x),) or known.shape != (len(x),):
+        raise ValueError(f"alignment: expected one travel and one known offset per pulse ({len(x)}), got "
+                         f"{travel.shape} and {known.shape}")
+    # the priors weigh |A| and |d| against the angular residuals (a few degrees each)
     prior_weight = np.radians(3.0) / prior_A_rad
+    drift_weight = np.radians(3.0) / prior_drift
+    n_A = 3 * fit_A
 
-    def unpack(p: np.ndarray) -> tuple[np.ndarray, float]:
-        return (Rotation.from_rotvec(p[:3]).as_matrix() if fit_A else A), (p[-1] if fit_heading else 0.0)
+    def unpack(p: np.ndarray) -> tuple[np.ndarray, float, float]:
+        A_p = Rotation.from_rotvec(p[:3]).as_matrix() if fit_A else A
+        return A_p, (p[n_A] if fit_heading else 0.0), (p[n_A + 1] if fit_drift else 0.0)
+
+    def offsets(dpsi: float, drift: float) -> np.ndarray:
+        return dpsi + drift * travel + known
 
     def sin_cos(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        A_p, dpsi = unpack(p)
+        A_p, dpsi, drift = unpack(p)
         v = model.child_direction(x @ A_p.T)
-        t = parent_frame_targets(Q_parent, u_q, dpsi)
+        t = parent_frame_targets(Q_parent, u_q, offsets(dpsi, drift))
         return np.linalg.norm(np.cross(v, t), axis=1), np.sum(v * t, axis=1)
 
     def residual(p: np.ndarray) -> np.ndarray:
         s, c = sin_cos(p)
         r = np.where(c > 0, s, 2.0 - s)  # sin of the angle, monotone past 90 deg
-        return np.concatenate([r, prior_weight * p[:3]]) if fit_A else r
+        priors = []
+        if fit_A:
+            priors.append(prior_weight * p[:3])
+        if fit_drift:
+            priors.append([drift_weight * p[n_A + 1]])
+        return np.concatenate([r, *priors]) if priors else r
 
-    starts = [np.zeros(3 * fit_A)]
+    starts = [np.zeros(n_A)]
     if fit_heading:  # the offset is arbitrary: start from every 45 deg, keep the best
-        starts = [np.concatenate([starts[0], [d]]) for d in np.radians(np.arange(-180, 180, 45))]
+        starts = [np.concatenate([starts[0], [d], [0.0] * fit_drift]) for d in np.radians(np.arange(-180, 180, 45))]
     scale = np.radians(3.0)
     kw = {"method": "lm"} if loss == "linear" else {"method": "trf", "loss": loss, "f_scale": scale}
     best = min((least_squares(residual, p0, **kw) for p0 in starts), key=lambda sol: sol.cost)
-    A_fit, dpsi = unpack(best.x)
-    rms = alignment_rms(model, dB_S, Q_parent, u_q, A_fit, W=W, dpsi_rad=dpsi)
+    A_fit, dpsi, drift = unpack(best.x)
+    rms = alignment_rms(model, dB_S, Q_parent, u_q, A_fit, W=W, dpsi_rad=offsets(dpsi, drift))
     J = np.asarray(best.jac, dtype=float)
     dof = max(1, len(x) - len(best.x))
     s2 = float(np.sum(residual(best.x)[: len(x)] ** 2)) / dof
@@ -195,12 +221,13 @@ def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.
     # the fix's own uncertainty at the window's poses: the parameters' covariance through the data rows
     J_data = J[: len(x)]
     fix_std = float(np.sqrt(max(np.mean(np.einsum("ki,ij,kj->k", J_data, cov, J_data)), 0.0)))
-    return AlignmentFit(A_fit, float(np.angle(np.exp(1j * dpsi))), rms, std, len(x), fix_std)
+    return AlignmentFit(A_fit, float(np.angle(np.exp(1j * dpsi))), rms, std, len(x), fix_std, float(drift))
 
 
 def alignment_rms(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, A: np.ndarray, *,
-                  W: np.ndarray | None = None, dpsi_rad: float = 0.0) -> float:
-    """RMS angle (rad) between M_e f(A W dB) and the parent-frame targets, for a given A and heading offset."""
+                  W: np.ndarray | None = None, dpsi_rad: float | np.ndarray = 0.0) -> float:
+    """RMS angle (rad) between M_e f(A W dB) and the parent-frame targets, for a given A and heading offset (one,
+    or one per pulse)."""
     x = np.asarray(dB_S, dtype=float) @ (np.eye(3) if W is None else W).T
     v = model.child_direction(x @ np.asarray(A).T)
     return float(np.sqrt(np.mean(angle_between(v, parent_frame_targets(Q_parent, u_q, dpsi_rad)) ** 2)))
@@ -245,10 +272,24 @@ class RobotCalibration:
                 raise ValueError(f"calibration: expected finite {name} of shape {shape}, got {a.shape}")
         if self.q0_xyzw is not None and not np.allclose(np.linalg.norm(self.q0_xyzw, axis=1), 1.0, atol=1e-6):
             raise ValueError("calibration: expected unit quaternions in q0_xyzw, got some of another length")
-        for name in ("sigma_m_rad", "sigma_b_rad_per_sqrt_s", "p0_rad2", "axial_stiffness_N_per_m"):
+        A = np.asarray(self.alignment, dtype=float)
+        bad = [b for b in range(n) if not (np.allclose(A[b] @ A[b].T, np.eye(3), atol=1e-6)
+                                           and np.linalg.det(A[b]) > 0)]
+        if bad:
+            raise ValueError(f"calibration: expected each alignment A_i to be a rotation (orthonormal, det +1), got "
+                             f"another matrix on board(s) {', '.join(map(str, bad))}")
+        gains = np.linalg.svd(np.asarray(self.iron_W, dtype=float), compute_uv=False)   # (n, 3)
+        bad = [b for b in range(n) if not (LIMITS_IRON_GAIN[0] < gains[b].min() and gains[b].max() < LIMITS_IRON_GAIN[1])]
+        if bad:
+            raise ValueError(f"calibration: expected each W_i with gains (singular values) in {LIMITS_IRON_GAIN}, got "
+                             f"others on board(s) {', '.join(map(str, bad))}")
+        for name, hi in (("sigma_m_rad", 1.0), ("sigma_b_rad_per_sqrt_s", 1.0), ("p0_rad2", np.pi**2),
+                         ("axial_stiffness_N_per_m", 1e10)):
             v = getattr(self, name)
-            if v is not None and not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
-                raise ValueError(f"calibration: expected {name} > 0 (or not given), got {v!r}")
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (np.isfinite(v) and 0 < v <= hi):
+                raise ValueError(f"calibration: expected {name} in (0, {hi:g}] (or not given), got {v!r}")
 
     #: the scalar parameters, saved in the metadata
     PARAMETERS = ("sigma_m_rad", "sigma_b_rad_per_sqrt_s", "p0_rad2", "axial_stiffness_N_per_m")

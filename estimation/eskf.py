@@ -76,6 +76,29 @@ class SegmentFilterBank:
     def directions(self, u_q: np.ndarray) -> np.ndarray:
         return rotate_by_rotvecs(self.b, np.ascontiguousarray(u_q, dtype=float))
 
+    def _tangent_terms(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tangent update's innovation y (2,) and Jacobian H (2, 3) for a fix of segment i, at u_hat."""
+        u_hat = rotate_by_rotvecs(self.b[i:i + 1], np.ascontiguousarray(u_q[None], dtype=float))[0]
+        u_hat = u_hat / np.linalg.norm(u_hat)
+        t1 = np.cross(u_hat, [1.0, 0.0, 0.0] if abs(u_hat[0]) < 0.9 else [0.0, 1.0, 0.0])
+        t1 /= np.linalg.norm(t1)
+        T = np.vstack([t1, np.cross(u_hat, t1)])          # (2, 3) tangent basis
+        y = T @ np.cross(log_between(u_hat, u_m), u_hat)   # the residual direction change, in the plane
+        skew = np.array([[0, -u_hat[2], u_hat[1]], [u_hat[2], 0, -u_hat[0]], [-u_hat[1], u_hat[0], 0]])
+        return y, -T @ skew                                # d(u_hat)/d(b) = -[u_hat]x, projected
+
+    def mahalanobis2(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> float:
+        """The fix's squared innovation distance y^T S^-1 y before an update of segment i (2 dof in the tangent
+        update, 3 in the paper's): what the innovation gate compares with a chi-square bound."""
+        P = self.P[i]
+        if self.mode == "tangent":
+            y, H = self._tangent_terms(i, u_q, u_m)
+            S = H @ P @ H.T + self.sigma_m**2 * np.eye(2)
+        else:
+            y = log_between(u_q, u_m) - self.b[i]
+            S = P + self.sigma_m**2 * np.eye(3)
+        return float(y @ np.linalg.solve(S, y))
+
     def update(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
         """One magnetic fix of segment i (eq:eskf-update); return the innovation y."""
         if self.mode == "tangent":
@@ -89,14 +112,7 @@ class SegmentFilterBank:
 
     def _update_tangent(self, i: int, u_q: np.ndarray, u_m: np.ndarray) -> np.ndarray:
         """EKF update with the measurement's own Jacobian, in the tangent plane at u_hat (2 rows)."""
-        u_hat = rotate_by_rotvecs(self.b[i:i + 1], np.ascontiguousarray(u_q[None], dtype=float))[0]
-        u_hat = u_hat / np.linalg.norm(u_hat)
-        t1 = np.cross(u_hat, [1.0, 0.0, 0.0] if abs(u_hat[0]) < 0.9 else [0.0, 1.0, 0.0])
-        t1 /= np.linalg.norm(t1)
-        T = np.vstack([t1, np.cross(u_hat, t1)])          # (2, 3) tangent basis
-        y = T @ np.cross(log_between(u_hat, u_m), u_hat)   # the residual direction change, in the plane
-        skew = np.array([[0, -u_hat[2], u_hat[1]], [u_hat[2], 0, -u_hat[0]], [-u_hat[1], u_hat[0], 0]])
-        H = -T @ skew                                      # d(u_hat)/d(b) = -[u_hat]x, projected
+        y, H = self._tangent_terms(i, u_q, u_m)
         P = self.P[i]
         S = H @ P @ H.T + self.sigma_m**2 * np.eye(2)
         K = P @ H.T @ np.linalg.inv(S)

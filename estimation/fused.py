@@ -17,8 +17,8 @@ During the initialization window (``init_s``) pulses only collect
 from the base (:func:`estimation.calibration.fit_alignment`): A_i unless a
 saved one is given (``alignment=``), and the boards' heading origins psi_i
 as ``headings`` says ("shared": all equal, the paper; "fit": one per board;
-"auto", the default: per board only if one shared origin explains the
-window clearly worse). After the window u_i^q and Q_i are taken with their
+"auto", the default: per board when the information criterion prefers it,
+:func:`prefers_apart`). After the window u_i^q and Q_i are taken with their
 origins removed: Rz(-psi_i) u_i^q and Rz(-psi_i) Q_i.
 """
 
@@ -43,11 +43,10 @@ from tdcr.plants.measurements import AttitudeFrame, Record, SpoolState
 SIGMA_M_RAD = np.radians(4.0)
 SIGMA_B_RAD_PER_SQRT_S = 2e-3
 STALE_AFTER_S = 10.0
-#: headings="auto": per-board origins are chosen when one shared origin fits the window's pulses worse
-#: than this ratio times (plus the margin) the per-board fit's median RMS angle. Measured on simulated
-#: windows: shared origins give ratios 0.9-1.3, boards powered apart 2-20.
-AUTO_RMS_RATIO = 1.5
-AUTO_RMS_MARGIN_RAD = np.radians(0.5)
+#: headings="auto": per-board origins are chosen when they lower the Bayesian information criterion of the
+#: window's fit, n ln(RSS_shared / RSS_apart) > k ln n (n pulses, k the origins added), and by at least this
+#: share of the RMS angle (a fit that gains less is noise, however many pulses)
+AUTO_MIN_RMS_GAIN = 0.05
 #: exponential smoothing of the servo current per reading (compression compensation): ~5 readings, 0.1 s
 CURRENT_SMOOTHING = 0.2
 #: the fixes kept in ``FusedObserver.fixes`` (the latest; ~14 min of a 9-module robot's pulses): memory stays
@@ -56,6 +55,29 @@ FIX_HISTORY = 2048
 #: the chain starts right (q^0 is captured hanging straight): a small initial error variance,
 #: so that the first fixes do not replace it outright
 P0_RAD2 = np.radians(0.5) ** 2
+#: gates on a fix: a direction past the joint model's training cap (plus this margin) is outside what f
+#: learnt; an innovation beyond this chi-square bound (2 dof, 99.9 %) disagrees with the chain beyond both
+#: noises. GATE_RELEASE consecutive innovation rejections on one joint mean the chain, not the fix, is off:
+#: the next fix is taken.
+GATE_CAP_MARGIN_RAD = np.radians(3.0)
+GATE_CHI2 = 13.8
+GATE_RELEASE = 3
+
+
+def prefers_apart(shared: list, apart: list) -> bool:
+    """Whether one heading origin per board explains a window's pulses better than one shared origin, by the BIC
+    (see AUTO_MIN_RMS_GAIN). ``shared`` and ``apart`` are the per-board AlignmentFits (None where unfitted)."""
+    pairs = [(s, a) for s, a in zip(shared, apart) if s is not None and a is not None]
+    if not pairs:
+        return False
+    n = sum(a.pulses for _, a in pairs)
+    added = sum(len(a.param_std_rad) - len(s.param_std_rad) for s, a in pairs)
+    rss_shared = sum(s.rms_rad**2 * s.pulses for s, _ in pairs)
+    rss_apart = sum(a.rms_rad**2 * a.pulses for _, a in pairs)
+    if rss_apart <= 0:
+        return rss_shared > 0
+    gain = 1.0 - np.sqrt(rss_apart / rss_shared)
+    return bool(n * np.log(rss_shared / rss_apart) > max(added, len(pairs)) * np.log(n) and gain > AUTO_MIN_RMS_GAIN)
 
 
 class FusedObserver:
@@ -80,13 +102,18 @@ class FusedObserver:
         pulses clearly worse; ``headings_found`` says which)
     on_fix : called with (t_s, joint 0..N-1, u_m (3,)) for every magnetic fix applied; ``fixes`` keeps
         only the latest FIX_HISTORY of them and ``fix_count`` counts them all
+    gate : refuse fixes past the joint model's training cap (``training_cap_rad`` in its metadata) and fixes
+        whose innovation is beyond GATE_CHI2 (``fixes_gated`` counts each); False takes every fix
+    q0_xyzw, heading_origins_rad : a calibration's q^0 and heading origins of the same power-up (both with
+        ``alignment``): the chain is referenced at once and fixes apply from the first frame
+    p0_rad2 : the filter's initial variance (a calibration's measure of it)
     """
 
     def __init__(self, n_boards: int, pivot_spacing_m: float, model: JointModel, *, iron: np.ndarray | None = None,
                  parent: str = "quaternion", init_s: float = 45.0, sigma_b: float = SIGMA_B_RAD_PER_SQRT_S,
                  sigma_m: float = SIGMA_M_RAD, alignment: np.ndarray | None = None, headings: str = "auto",
                  update: str = "tangent", compression=None, on_fix=None, q0_xyzw: np.ndarray | None = None,
-                 heading_origins_rad: np.ndarray | None = None, p0_rad2: float = P0_RAD2) -> None:
+                 heading_origins_rad: np.ndarray | None = None, p0_rad2: float = P0_RAD2, gate: bool = True) -> None:
         if parent not in ("fused", "quaternion"):
             raise ValueError(f"fused observer: expected parent 'fused' or 'quaternion', got {parent!r}")
         if headings not in ("auto", "fit", "shared"):
@@ -117,18 +144,28 @@ class FusedObserver:
                              f"got {self.saved_headings.shape}")
         self.init_s = init_s
         self.sigma_b, self.sigma_m, self.p0 = sigma_b, sigma_m, p0_rad2
+        self.gate = gate
+        cap = (getattr(model, "metadata", None) or {}).get("training_cap_rad")
+        self.training_cap_rad = float(cap) if isinstance(cap, (int, float)) and cap > 0 else None
         self.reset()
 
     @classmethod
     def from_calibration(cls, n_boards: int, pivot_spacing_m: float, model: JointModel, calibration, *,
-                         same_power_up: bool = False, **kwargs) -> "FusedObserver":
+                         same_power_up: bool = False, spool=None, **kwargs) -> "FusedObserver":
         """An observer with a saved calibration's W_i, A_i and measured noise densities.
 
         ``same_power_up``: the trial was recorded in the power-up of the calibration's window, so its q^0 and
         heading origins hold and the trial is fused from its first frame (docs/calibration.md).
+        ``spool``: the servos' SpoolConfig; with it, and a calibration that measured the joints' axial
+        stiffness, the links shorten by the tendons' tension (``estimation/compression.py``).
         """
+        from tdcr.estimation.compression import LinkCompression
+
         calibration.check_robot(n_boards)
         opts = {"iron": calibration.iron_W, "alignment": calibration.alignment}
+        if spool is not None and calibration.axial_stiffness_N_per_m is not None:
+            opts["compression"] = LinkCompression(calibration.axial_stiffness_N_per_m, spool.radius_m,
+                                                  spool.torque_constant_Nm_per_A)
         for key, value in (("sigma_m", calibration.sigma_m_rad), ("sigma_b", calibration.sigma_b_rad_per_sqrt_s),
                            ("p0_rad2", calibration.p0_rad2)):
             if value is not None:
@@ -151,8 +188,8 @@ class FusedObserver:
         self.headings_found: str | None = None
         self.alignment_rms_rad = np.full(self.n_boards, np.nan)
         self.alignment_fits: list[AlignmentFit | None] = [None] * self.n_boards
-        self.window_pairs: list[list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]] = []
-        self._pairs: list[list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]] = [[] for _ in range(self.n_boards)]
+        self.window_pairs: list[list[tuple]] = []
+        self._pairs: list[list[tuple]] = [[] for _ in range(self.n_boards)]
         # a saved alignment with shared headings, or with this power-up's origins, leaves nothing to fit
         self._aligned = saved is not None and (self.headings == "shared" or self.saved_headings is not None)
         if self.saved_headings is not None:
@@ -163,9 +200,14 @@ class FusedObserver:
         self._u_q: np.ndarray | None = None
         self._fix_t = np.full(n, -np.inf)
         self._current_A: np.ndarray | None = None
+        self._travel = np.zeros(self.n_boards)        # each board's accumulated angular travel (rad), from its quaternions
+        self._q_prev: np.ndarray | None = None
+        self.heading_drift_per_rad = np.zeros(self.n_boards)
         #: the latest magnetic fixes applied: (t_s, joint 0..N-1, u_m (3,)) in the observer's world
         self.fixes: deque[tuple[float, int, np.ndarray]] = deque(maxlen=FIX_HISTORY)
         self.fix_count = 0
+        self.fixes_gated = {"training_cap": 0, "innovation": 0}
+        self._gated_run = np.zeros(n, dtype=int)
         self._bad_field = np.zeros(n, dtype=bool)
 
     # --- magnetic fixes ---------------------------------------------------
@@ -188,11 +230,17 @@ class FusedObserver:
         u_q = self._u_q[i - 1]
         R_par = self._parent_rotation(i)
         if not self._aligned:
-            self._pairs[i].append((pulse.dB_S, R_par.as_matrix(), u_q, pulse.t_s))  # headings not yet removed: raw
+            # headings not yet removed: raw; with each board's travel so far (its heading drifts with it)
+            self._pairs[i].append((pulse.dB_S, R_par.as_matrix(), u_q, pulse.t_s, self._travel[i], self._travel[i - 1]))
             return
         v = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
         u_m = R_par.apply(v)
         u_m = u_m / np.linalg.norm(u_m)
+        if not np.all(np.isfinite(u_m)):  # a field the model cannot turn into a direction is no fix
+            self._bad_field[i - 1] = True
+            return
+        if self.gate and not self._passes_gates(i - 1, v, u_q, u_m):
+            return
         self.filters.update(i - 1, u_q, u_m)
         self._fix_t[i - 1] = pulse.t_s
         fix = (pulse.t_s, i - 1, u_m)
@@ -201,20 +249,32 @@ class FusedObserver:
         if self.on_fix is not None:
             self.on_fix(fix)
 
+    def _passes_gates(self, j: int, v_parent: np.ndarray, u_q: np.ndarray, u_m: np.ndarray) -> bool:
+        """The training-cap and innovation gates for a fix of joint j (0-based); counts what they refuse."""
+        if self.training_cap_rad is not None:
+            bend = float(np.arccos(np.clip(-v_parent[2] / np.linalg.norm(v_parent), -1.0, 1.0)))
+            if bend > self.training_cap_rad + GATE_CAP_MARGIN_RAD:
+                self.fixes_gated["training_cap"] += 1
+                return False
+        if self.filters.mahalanobis2(j, u_q, u_m) > GATE_CHI2 and self._gated_run[j] < GATE_RELEASE:
+            self._gated_run[j] += 1
+            self.fixes_gated["innovation"] += 1
+            return False
+        self._gated_run[j] = 0
+        return True
+
     def _fit_alignments(self) -> None:
         """The window's calibration, joint by joint from the base (see the module docstring)."""
         if self.headings == "auto":
             shared = self._fit_chain(fit_heading=False)
             apart = self._fit_chain(fit_heading=True)
-            rms_shared, rms_apart = (np.nanmedian(f[2][1:]) if np.any(np.isfinite(f[2][1:])) else 0.0
-                                     for f in (shared, apart))
-            # one origin explains the pulses as well as one per board: the boards share it
-            chosen = shared if rms_shared <= AUTO_RMS_RATIO * rms_apart + AUTO_RMS_MARGIN_RAD else apart
+            chosen = apart if prefers_apart(shared[3], apart[3]) else shared
             self.headings_found = "shared" if chosen is shared else "apart"
         else:
             chosen = self._fit_chain(fit_heading=self.headings != "shared")
             self.headings_found = "shared" if self.headings == "shared" else "apart"
         self.align, self.heading, self.alignment_rms_rad, self.alignment_fits = chosen
+        self.heading_drift_per_rad = np.array([0.0 if f is None else f.heading_drift_share for f in chosen[3]])
         self.window_pairs = self._pairs
         self._pairs = [[] for _ in range(self.n_boards)]
         self._aligned = True
@@ -230,13 +290,16 @@ class FusedObserver:
             self._fit_alignments()
 
     def _fit_chain(self, fit_heading: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[AlignmentFit | None]]:
-        """A_i, psi_i, the fit's RMS angle of every board and each joint's fit, from the window's pulses."""
-        align, heading, rms = self.align.copy(), np.zeros(self.n_boards), np.full(self.n_boards, np.nan)
+        """A_i, psi_i at the window's end, the fit's RMS angle of every board and each joint's fit, from the window's
+        pulses. With per-board origins each board's heading also drifts with its travel (d_i per rad, fitted from
+        the base down: joint i sees psi_i - psi_{i-1} = dpsi_i + d_i T_i - d_{i-1} T_{i-1})."""
+        align, heading0, rms = self.align.copy(), np.zeros(self.n_boards), np.full(self.n_boards, np.nan)
+        drift = np.zeros(self.n_boards)
         fits: list[AlignmentFit | None] = [None] * self.n_boards
         for i in range(1, self.n_boards):
             pairs = self._pairs[i]
             if len(pairs) < 3:
-                heading[i] = heading[i - 1]  # no data: assume the parent's origin
+                heading0[i] = heading0[i - 1]  # no data: assume the parent's origin
                 continue
             dB, R_par, u_q = (np.array([p[k] for p in pairs]) for k in range(3))
             saved = None if self.saved_alignment is None else self.saved_alignment[i]
@@ -244,11 +307,15 @@ class FusedObserver:
                 align[i], dpsi, rms[i] = saved, 0.0, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i])
                 fits[i] = AlignmentFit(saved, 0.0, rms[i], np.zeros(0), len(dB))
             else:
+                travel = np.array([p[4] for p in pairs]) if fit_heading else None
+                known = -drift[i - 1] * np.array([p[5] for p in pairs]) if fit_heading else None
                 fits[i] = fit_alignment_report(self.model, dB, R_par, u_q, W=self.iron[i], A=saved,
-                                               fit_heading=fit_heading)
+                                               fit_heading=fit_heading, travel_rad=travel, known_dpsi_rad=known)
                 align[i], dpsi, rms[i] = fits[i].A, fits[i].dpsi_rad, fits[i].rms_rad
-            heading[i] = heading[i - 1] + dpsi
-        return align, heading, rms, fits
+                drift[i] = fits[i].heading_drift_share
+            heading0[i] = heading0[i - 1] + dpsi
+        # the origins where the window ended (each drifted with its board's travel since the window began)
+        return align, heading0 + drift * self._travel, rms, fits
 
     # --- the observer protocol -------------------------------------------
     def update(self, record: Record) -> Estimate | None:
@@ -257,10 +324,18 @@ class FusedObserver:
             self._on_pulse(pulse)
         if isinstance(record, SpoolState):  # the servos' current, smoothed over ~0.1 s of 50 Hz readings
             c = np.asarray(record.current_A, dtype=float)
-            self._current_A = c if self._current_A is None else self._current_A + CURRENT_SMOOTHING * (c - self._current_A)
+            if self._current_A is not None:  # a reading that is not a number keeps that servo's last value
+                c = np.where(np.isfinite(c), c, self._current_A)
+            if np.all(np.isfinite(c)):
+                self._current_A = c if self._current_A is None else self._current_A + CURRENT_SMOOTHING * (c - self._current_A)
         if not isinstance(record, AttitudeFrame):
             return None
         chain = self.chain.update(record)
+        q = self.chain.last_quaternions
+        if q is not None:
+            if self._q_prev is not None and not self._aligned:
+                self._travel += (Rotation.from_quat(self._q_prev).inv() * Rotation.from_quat(q)).magnitude()
+            self._q_prev = np.array(q)
         if chain is None:
             return None
         if self._t_start is None:

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from tdcr.estimation.chain import E_AXIS
 from tdcr.estimation.coil_field import CoilPulse
 from tdcr.estimation.eskf import log_between
-from tdcr.estimation.fused import FusedObserver
+from tdcr.estimation.fused import GATE_CAP_MARGIN_RAD, FusedObserver
 
 
 class MagneticObserver(FusedObserver):
@@ -27,6 +27,7 @@ class MagneticObserver(FusedObserver):
         super().reset()
         self.name = "magnetic"
         self.v = np.tile(E_AXIS, (self.n_boards - 1, 1))
+        self.fixes_past_cap = 0
 
     def _on_pulse(self, pulse: CoilPulse) -> None:
         i = pulse.receiver
@@ -39,7 +40,13 @@ class MagneticObserver(FusedObserver):
             self._bad_field[i - 1] = True
             return
         self._bad_field[i - 1] = False
-        self.v[i - 1] = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
+        v = self.model.child_direction(self.align[i] @ (self.iron[i] @ pulse.dB_S))
+        if self.training_cap_rad is not None and \
+                np.arccos(np.clip(-v[2], -1.0, 1.0)) > self.training_cap_rad + GATE_CAP_MARGIN_RAD:
+            # past what f learnt; with nothing to fall back on (a stale fix is worse than f's saturated
+            # answer) it is counted, not refused
+            self.fixes_past_cap += 1
+        self.v[i - 1] = v
         self._fix_t[i - 1] = pulse.t_s
         self.fix_count += 1
 

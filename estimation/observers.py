@@ -24,14 +24,21 @@ VARIANTS = ("fused", "quaternion", "magnetic", "accel-quat", "accel")
 
 
 def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None, calibration=None,
-                  init_s: float = 45.0) -> Observer:
+                  init_s: float = 45.0, same_power_up: bool = False, headings: str = "auto",
+                  compression: bool = True) -> Observer:
     """The observer variant ``name`` for this robot.
 
     ``fused`` and ``magnetic`` need a ``JointModel``; ``iron`` is per-board W, or ``calibration`` a
     saved :class:`estimation.calibration.RobotCalibration` (its W_i, A_i and measured noise densities; A_i
     is then not refitted, the heading origins are fitted in the window);
-    ``init_s`` their initialization window.
+    ``init_s`` their initialization window; ``same_power_up``: the calibration's q^0 and heading
+    origins hold (the trial was recorded in the calibration window's power-up): no window. ``headings``:
+    the window's heading origins ("auto", "shared", "fit"); ``compression``: shorten the links by the tendons'
+    tension when the calibration measured the joints' axial stiffness (as the env does).
     """
+    if same_power_up and name not in ("fused", "magnetic"):
+        raise ValueError(f"observer {name!r}: same_power_up: expected the fused or magnetic observer (the only ones "
+                         "that use a calibration's heading origins), got it for another")
     if name not in VARIANTS:
         raise ValueError(f"observer: expected one of {', '.join(VARIANTS)}, got {name!r}")
     if name == "quaternion":
@@ -52,6 +59,8 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
         cls = FusedObserver if name == "fused" else MagneticObserver
         joint_model.check_robot(config)
         if calibration is not None:
-            return cls.from_calibration(config.n_boards, config.pivot_spacing_m, joint_model, calibration, init_s=init_s)
-        return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron, init_s=init_s)
+            return cls.from_calibration(config.n_boards, config.pivot_spacing_m, joint_model, calibration, init_s=init_s,
+                                        same_power_up=same_power_up, headings=headings,
+                                        spool=config.spool if compression else None)
+        return cls(config.n_boards, config.pivot_spacing_m, joint_model, iron=iron, init_s=init_s, headings=headings)
     raise AssertionError(f"observer {name!r}: listed in VARIANTS but not built")  # pragma: no cover

@@ -1,13 +1,15 @@
 """The quaternion-chain observer: joint directions from the boards' Game Rotation Vectors alone.
 
 q^0 is captured as the mean attitude of each board over the first
-``capture_s`` of frames, while the robot hangs straight (eq:directions).
+``capture_s`` of frames, while the robot hangs straight (eq:directions);
+``capture`` then says how still and straight it was (``estimation/capture.py``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from tdcr.estimation.capture import check_capture
 from tdcr.estimation.chain import backbone_points, mean_rotation, relative_rotations, tip_height_m
 from tdcr.estimation.fast_chain import directions_from_quaternions
 from tdcr.estimation.inputs import check_frame, check_quaternions
@@ -40,7 +42,10 @@ class QuaternionObserver:
 
     def reset(self) -> None:
         self.q0 = self._q0_given
+        #: how still and straight the robot was while q^0 was captured (None until captured, or when given)
+        self.capture = None
         self._window: list[np.ndarray] = []
+        self._capture_frames: list[AttitudeFrame] = []
         self._t0: float | None = None
         self._last_t = -np.inf
         self._last_good = None
@@ -72,9 +77,12 @@ class QuaternionObserver:
                 self._t0 = record.t_s
             if good.all():
                 self._window.append(q)
+                self._capture_frames.append(record)
             if record.t_s - self._t0 < self.capture_s or not self._window:
                 return None
             self.q0 = mean_rotation(np.array(self._window))
+            self.capture = check_capture(self._capture_frames)
+            self._capture_frames = []
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
         self._last_q = q
         u = directions_from_quaternions(q, self.q0)

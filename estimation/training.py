@@ -78,7 +78,11 @@ def train_joint_model(data: JointDataset, *, holdout_sessions: list[int], hidden
     err_t = angular_errors_deg(model.predict(train.dB_S), train.label)
     report = TrainingReport(len(train), len(held), tuple(int(s) for s in holdout_sessions), float(np.median(err_h)),
                             float(np.sqrt(np.mean(err_h**2))), float(np.percentile(err_h, 95)), float(np.median(err_t)), epochs)
+    # the training cap: the largest bend the model saw (its labels' angle from the child's axis e = -z), so that
+    # an observer can refuse fixes past it (the 99.5th percentile: a stray label does not widen it)
+    cap = float(np.percentile(np.arccos(np.clip(-train.label[:, 2], -1.0, 1.0)), 99.5))
     meta = {"hidden": list(hidden), "epochs": epochs, "seed": seed, "report": report.as_dict(),
+            "training_cap_rad": round(cap, 6),
             "input": "coil field dB in the receiver board frame (T), normalized inside f",
             "output": "unit parent axis e = -z in the child board frame; u_m = R_{i-1} M_e f(A W dB)"}
     return JointModel(model.weights, model.biases, mean, std, meta), report

@@ -23,8 +23,19 @@ from tdcr.plants.files import check_replaceable, is_npz_artifact, output_file, r
 from tdcr.plants.robot import RobotConfig
 
 
-def read_session(path: str | Path, what: str) -> tuple[list, dict]:
-    """(records, metadata) of a session recording; a corrupt one is refused (the calibration would rest on gaps)."""
+#: the metadata keys that name which robot a recording is of (sim: the simulated robot; a real robot's logger
+#: may write ``robot_id``)
+ROBOT_KEYS = ("robot_id", "robot_seed")
+
+
+def robot_of(metadata: dict):
+    """The robot a recording names (None when it names none)."""
+    return next((metadata[k] for k in ROBOT_KEYS if metadata.get(k) is not None), None)
+
+
+def read_session(path: str | Path, what: str, warnings: list | None = None) -> tuple[list, dict]:
+    """(records, metadata) of a session recording; a corrupt one is refused (the calibration would rest on gaps),
+    a truncated one or one that did not end normally is used and named in ``warnings``."""
     try:
         path = require_file(path, what, "an MCAP recording")
     except FileNotFoundError as err:
@@ -34,6 +45,10 @@ def read_session(path: str | Path, what: str) -> tuple[list, dict]:
         report, metadata = reader.report, reader.metadata
     if report.corrupt:
         raise RecordingDamaged(f"{what}: {path} is corrupt ({report.describe()}): record the session again")
+    if warnings is not None and report.truncated:
+        warnings.append(f"{what}: {path} is truncated ({report.describe()}): fitted on the records before the cut")
+    elif warnings is not None and report.ended not in (None, "completed"):
+        warnings.append(f"{what}: {path} ended {report.ended}")
     return records, metadata
 
 
@@ -55,14 +70,17 @@ def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | Joint
         out_path = output_file(out, "out")
         check_replaceable(out_path, is_npz_artifact(CALIBRATION_KIND))
     model = joint_model if isinstance(joint_model, JointModel) else JointModel.load(joint_model)
-    iron_records, iron_meta = read_session(iron, "iron session")
-    window_records, window_meta = read_session(window, "initialization window")
+    warnings: list[str] = []
+    iron_records, iron_meta = read_session(iron, "iron session", warnings)
+    window_records, window_meta = read_session(window, "initialization window", warnings)
+    robots = {name: robot_of(meta) for name, meta in (("iron session", iron_meta), ("initialization window", window_meta))}
     if config is None:
         config = recording_config(window_meta, window)
         iron_config = recording_config(iron_meta, iron)
         if iron_config.n_boards != config.n_boards:
             raise ValueError(f"calibrate: expected both sessions of one robot, got an iron session of "
                              f"{iron_config.n_modules} modules and a window of {config.n_modules}")
+    _check_one_robot(robots)
     model.check_robot(config)
     field_T = config.sensors.earth_field_T if field_uT is None else 1e-6 * float(field_uT)
     if not np.isfinite(field_T) or field_T <= 0:
@@ -77,13 +95,16 @@ def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | Joint
     if loaded is not None:
         from tdcr.estimation.axial import fit_axial_stiffness
 
-        loaded_records, _ = read_session(loaded, "loaded session")
+        loaded_records, loaded_meta = read_session(loaded, "loaded session", warnings)
+        robots["loaded session"] = robot_of(loaded_meta)
+        _check_one_robot(robots)
         axial = fit_axial_stiffness(loaded_records, config, W)
         quality["loaded"] = axial.as_dict()
         stiffness = axial.stiffness_N_per_m
     cal = RobotCalibration(W, np.array([f.iron.hard_iron_T for f in iron_fits]), win.alignment,
                            {"source": str(window_meta.get("source", "unknown")), "iron_session": str(iron),
-                            "window": str(window), "quality": quality, "field_uT": round(1e6 * field_T, 3)},
+                            "window": str(window), "quality": quality, "field_uT": round(1e6 * field_T, 3),
+                            "robot": robots.get("initialization window")},
                            q0_xyzw=win.q0_xyzw, heading_origins_rad=win.heading_origins_rad,
                            sigma_m_rad=win.sigma_m_rad, sigma_b_rad_per_sqrt_s=win.sigma_b_rad_per_sqrt_s,
                            p0_rad2=win.p0_rad2, axial_stiffness_N_per_m=stiffness)
@@ -97,4 +118,12 @@ def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | Joint
             "axial_stiffness_N_per_m": None if stiffness is None else round(stiffness, 1),
             "headings": win.headings, "sigma_m_deg": round(float(np.degrees(win.sigma_m_rad)), 3),
             "sigma_b_rad_per_sqrt_s": round(win.sigma_b_rad_per_sqrt_s, 6), "p0_deg": round(float(np.degrees(np.sqrt(win.p0_rad2))), 3),
-            "quality": quality, "warnings": win.warnings, "_calibration": cal}
+            "quality": quality, "warnings": warnings + win.warnings, "_calibration": cal}
+
+
+def _check_one_robot(robots: dict) -> None:
+    """Refuse sessions that name different robots (recordings that name none are taken as the same)."""
+    named = {k: v for k, v in robots.items() if v is not None}
+    if len(set(map(str, named.values()))) > 1:
+        raise ValueError("calibrate: expected every session of one robot, got " +
+                         ", ".join(f"the {k} of robot {v}" for k, v in named.items()))

@@ -43,7 +43,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from tdcr.experiments.replay import run
 
     summary = run(recording=args.recording, observer=args.observer, joint_model=args.joint_model,
-                  calibration=args.calibration)
+                  calibration=args.calibration, window_s=args.window_s, score_from_s=args.score_from_s,
+                  same_power_up=args.same_power_up, headings=args.headings)
     _print_summary(summary, args.json)
     for warning in summary["warnings"]:
         print(f"tdcr replay: warning: {warning}", file=sys.stderr)
@@ -231,6 +232,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="joint model artifact (.npz) for the fused observer")
     r.add_argument("--calibration", type=arg_input_file("a calibration file (.npz)"),
                    help="saved robot calibration (.npz, docs/calibration.md): W_i and A_i")
+    r.add_argument("--window-s", type=arg_seconds(allow_zero=True), default=45.0,
+                   help="the initialization window after the q^0 capture (fused, magnetic; the paper: 45 s)")
+    r.add_argument("--score-from-s", type=arg_seconds(allow_zero=True),
+                   help="score from this long after the first frame (default: the window's end for fused and "
+                        "magnetic, else the start)")
+    r.add_argument("--headings", default="auto", choices=("auto", "shared", "fit"),
+                   help="the window's heading origins (fused, magnetic): one shared, one per board, or whichever "
+                        "explains the window; --window-s 0 --headings shared with a calibration is the env's observer")
+    r.add_argument("--same-power-up", action="store_true",
+                   help="the recording was made in the power-up of --calibration's window: use its q^0 and "
+                        "heading origins, fuse from the first frame")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.set_defaults(func=_cmd_replay)
 

@@ -65,6 +65,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         make_plant(plant, RobotConfig(n_modules=n_modules))  # refused, naming what is missing
     seed = check_seed(seed)
     robot = check_seed(robot, "robot")
+    if controller != "mpc" and model is not None:
+        raise ValueError(f"height hold: expected a model only for the MPC (it plans with it), got one for {controller!r}")
     tendon = check_int(tendon, "tendon", 0, 3)
     n_modules = check_int(n_modules, "n_modules", 1, 64)
     protocol = HeightHoldProtocol(target_m=target_m, seconds=seconds, load_at_s=load_at_s, load_kg=load_kg,

@@ -42,13 +42,21 @@ def recording_config(metadata: dict, path: str | Path) -> RobotConfig:
 
 
 def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str | Path | None = None,
-        calibration: str | Path | None = None) -> dict:
+        calibration: str | Path | None = None, window_s: float = 45.0, score_from_s: float | None = None,
+        same_power_up: bool = False, headings: str = "auto") -> dict:
     """Feed every record of ``recording`` to ``observer``; return a summary and, with truth, the scores.
 
     ``joint_model`` is the artifact the ``fused`` and ``magnetic`` variants need; ``calibration`` a
-    saved robot calibration (W_i, A_i). Without one W_i is the identity and A_i is fitted in the
-    recording's first 45 s. The file is opened once and every pass reads the same bytes (even if the
-    path is replaced or a live ``.partial`` grows meanwhile). The summary carries the read report
+    saved robot calibration (W_i, A_i, noise densities). Without one W_i is the identity and A_i is
+    fitted in the recording's first ``window_s`` after the q^0 capture. ``same_power_up``: the recording
+    was made in the power-up of the calibration's window, so its q^0 and heading origins hold and the
+    trial is fused from its first frame (no window). ``score_from_s``: scoring starts this long after
+    the first attitude frame (default: the window's end for ``fused`` and ``magnetic`` without
+    ``same_power_up``, else at once; give it to score every variant over the same span). ``headings``:
+    the window's heading origins ("auto", "shared", "fit"); with a calibration, ``window_s=0`` and
+    ``headings="shared"`` build the env's observer (compression included when the calibration has a
+    stiffness). The file is opened once and every pass reads the same bytes (even if the path is replaced
+    or a live ``.partial`` grows meanwhile). The summary carries the read report
     (``complete``, ``corrupt``, ``truncated``, ``damage``, ``records_lost``, ``ended``), how many
     estimates carried each health flag, and ``warnings``; a damaged file is scored on what survived.
     """
@@ -60,10 +68,22 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
         size = os.fstat(f.fileno()).st_size
         with RecordingReader(path, fileobj=f, size=size) as reader:
             metadata = reader.metadata
-        return _replay(path, f, size, metadata, observer, joint_model, calibration)
+        return _replay(path, f, size, metadata, observer, joint_model, calibration, window_s, score_from_s,
+                       same_power_up, headings)
 
 
-def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model, calibration) -> dict:
+def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model, calibration, window_s: float,
+            score_from_s: float | None, same_power_up: bool, headings: str) -> dict:
+    from tdcr.plants.checks import check_seconds
+
+    check_seconds(window_s, "window_s", allow_zero=True)
+    if score_from_s is not None:
+        check_seconds(score_from_s, "score_from_s", allow_zero=True)
+    if same_power_up and calibration is None:
+        raise ValueError("replay: same_power_up: expected a calibration (its q^0 and heading origins), got none")
+    capture_s = 0.5
+    if score_from_s is None:  # a window only the magnetic variants have: theirs is not scored
+        score_from_s = capture_s + window_s if observer in ("fused", "magnetic") and not same_power_up else 0.0
     config = recording_config(metadata, path)
     model = cal = None
     if joint_model is not None:
@@ -74,20 +94,25 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
         from tdcr.estimation.calibration import RobotCalibration
 
         cal = RobotCalibration.load(calibration, config.n_boards)
-    make_observer(observer, config, joint_model=model, calibration=cal)  # bad arguments fail before any reading
+    opts = {"joint_model": model, "calibration": cal, "init_s": window_s, "same_power_up": same_power_up,
+            "headings": headings}
+    make_observer(observer, config, **opts)  # bad arguments fail before any reading
     last: dict = {}
 
     def stream() -> Iterator:
         """One pass: the recording's truth and the observer's estimates, in file order."""
-        obs = make_observer(observer, config, joint_model=model, calibration=cal)
+        obs = make_observer(observer, config, **opts)
         frames = estimates = 0
+        t_first = None
         flags = {flag.name: 0 for flag in Health if flag}
         with RecordingReader(path, fileobj=f, size=size) as r:
             for record in r:
                 if isinstance(record, GroundTruth):
-                    yield record
+                    if t_first is not None and record.t_s >= t_first + score_from_s:
+                        yield record
                     continue
                 if isinstance(record, AttitudeFrame):
+                    t_first = record.t_s if t_first is None else t_first
                     if record.n_boards != config.n_boards:
                         raise RecordingError(f"recording: {path}: expected attitude frames of {config.n_boards} "
                                              f"boards (its robot_toml), got one of {record.n_boards} at t = {record.t_s} s")
@@ -100,12 +125,14 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
                     for flag in Health:
                         if flag and np.any(e.health & flag):
                             flags[flag.name] += 1
-                    yield e
+                    if e.t_s >= t_first + score_from_s:
+                        yield e
             seen = (r.report.digest, r.report.records, [str(d) for d in r.report.damage], frames, estimates)
             if "seen" in last and last["seen"] != seen:  # the same open file, rewritten in place meanwhile
                 raise RecordingError(f"recording: {path}: expected the same content in both passes of the replay, got "
                                      "another: the file was rewritten while it was read; replay it again")
-            last.update(report=r.report, observer=obs, frames=frames, estimates=estimates, flags=flags, seen=seen)
+            last.update(report=r.report, observer=obs, frames=frames, estimates=estimates, flags=flags, seen=seen,
+                        t_first=t_first)
 
     scorer = StreamingScore()
     fit = scorer.fit_pass()
@@ -133,13 +160,27 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
     if out["estimates_flagged"].get("BAD_QUATERNION"):
         warnings.append(f"{out['estimates_flagged']['BAD_QUATERNION']} estimates held a board's last good attitude "
                         "(NaN or non-unit quaternions in the recording)")
+    out["scored_from_s"] = score_from_s
+    chain = getattr(obs, "chain", obs)
+    capture = getattr(chain, "capture", None)
+    if capture is not None:
+        out["q0_capture"] = capture.as_dict()
+        warnings.extend(capture.problems())
     if observer in ("fused", "magnetic"):
+        out["window_s"] = 0.0 if same_power_up else window_s
         out["magnetic_fixes"] = obs.fix_count
+        out["fixes_gated"] = dict(obs.fixes_gated)
+        out["headings_found"] = obs.headings_found
+        out["heading_origins_deg"] = np.degrees(obs.heading).round(2).tolist()
         out["initialization_window_done"] = obs.headings_found is not None or obs.fix_count > 0
         if obs.fix_count == 0:
             warnings.append(f"no magnetic fix was applied (the recording ends before the {obs.init_s:g} s "
                             "initialization window, or holds no usable coil pulses): these estimates are the "
-                            "quaternion chain's")
+                            "quaternion chain's (use --window-s for a shorter window, or a calibration made in "
+                            "this power-up with --same-power-up)")
+    if fit.truths == 0 and fit.estimates == 0 and last["estimates"] > 0:
+        warnings.append(f"nothing was scored: the recording ends before scoring starts ({score_from_s:g} s after its "
+                        "first frame; --score-from-s sets it)")
     if fit.truths and fit.estimates:
         out.update(scorer.scores().as_dict())
     out["warnings"] = warnings

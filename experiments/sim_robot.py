@@ -46,7 +46,7 @@ def _weights_digest(model: JointModel) -> str:
 def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60, seed: int = 0,
                     use_cache: bool = True) -> JointModel:
     """A joint model trained on the simulated rig of this robot (3 sessions, one held out)."""
-    path = cached_file("joint_model", config.to_toml(), poses, epochs, seed, 1)
+    path = cached_file("joint_model", config.to_toml(), poses, epochs, seed, 2)  # 2: with its training cap
     if use_cache and path.exists():
         return JointModel.load(path)
     try:
@@ -205,8 +205,12 @@ def make_env(**kwargs):
     """
     from tdcr.ctrl.env import TendonRobotEnv
 
+    from pathlib import Path
+
     plant = kwargs.get("plant", "sim")
     observer = kwargs.get("observer", "fused")
+    if isinstance(kwargs.get("joint_model"), (str, Path)):  # files given as paths: loaded here, as the env would
+        kwargs["joint_model"] = JointModel.load(kwargs["joint_model"])
     if plant == "sim":
         config = kwargs.get("config") or RobotConfig(**({"n_modules": kwargs["n_modules"]} if kwargs.get("n_modules") else {}))
         robot = kwargs.get("robot", 0)

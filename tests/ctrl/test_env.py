@@ -173,3 +173,30 @@ def test_a_plant_that_is_not_one_is_refused_when_the_env_is_made():
             env.reset(seed=0, options=options)
     with pytest.raises(ValueError, match="as a sequence"):
         TendonRobotEnv(n_modules=2, observer="quaternion", active_tendons=5)
+
+
+def test_an_unreadable_current_fails_closed():
+    """One NaN Present Current would switch the tension limit off (NaN > limit is never true): it is a plant fault,
+    the episode ends and the spools are commanded to zero."""
+    from tdcr.plants.measurements import SpoolState
+
+    env = TendonRobotEnv("height", n_modules=2, active_tendons=(0,), observer="quaternion")
+    env.reset(seed=0)
+    plant = env.plant
+    real_next = plant.next_frame
+
+    def with_a_nan():
+        out = []
+        for r in real_next():
+            if isinstance(r, SpoolState):
+                c = np.array(r.current_A)
+                c[1] = np.nan
+                r = SpoolState(r.t_s, r.position_rad, r.velocity_rad_s, r.goal_velocity_rad_s, r.torque_enabled, c)
+            out.append(r)
+        return out
+
+    plant.next_frame = with_a_nan
+    _, _, terminated, _, info = env.step(np.array([1.0, 0, 0, 0], dtype=np.float32))
+    assert terminated and "non-finite Present Current" in info["terminated_because"]
+    assert np.all(env.plant.spools.goal_velocity_rad_s == 0.0)
+

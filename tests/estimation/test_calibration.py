@@ -110,3 +110,25 @@ def test_saved_calibration_round_trips_and_rejects_bad_files(tmp_path):
         RobotCalibration.load(tmp_path / "text.npz")
     with pytest.raises(ValueError, match="expected finite alignment of shape"):
         RobotCalibration(cal.iron_W, cal.hard_iron_T, np.full((4, 3, 3), np.nan))
+
+
+def test_a_calibration_that_no_robot_could_have_is_refused():
+    """An alignment that is not a rotation, an iron gain of zero, a parameter that is a flag: refused when built or
+    loaded, naming the part, never passed on to an observer that would diverge on it."""
+    from tdcr.estimation.calibration import RobotCalibration
+
+    eye = np.tile(np.eye(3), (3, 1, 1))
+    good = dict(iron_W=eye, hard_iron_T=np.zeros((3, 3)), alignment=eye)
+    RobotCalibration(**good, sigma_m_rad=0.05, axial_stiffness_N_per_m=4e4)
+    reflection = eye.copy()
+    reflection[1] = np.diag([1.0, 1.0, -1.0])
+    with pytest.raises(ValueError, match=r"alignment A_i to be a rotation .* board\(s\) 1"):
+        RobotCalibration(**{**good, "alignment": reflection})
+    with pytest.raises(ValueError, match=r"alignment A_i to be a rotation .* board\(s\) 0, 1, 2"):
+        RobotCalibration(**{**good, "alignment": 5 * eye})
+    with pytest.raises(ValueError, match=r"W_i with gains .* board\(s\) 2"):
+        RobotCalibration(**{**good, "iron_W": np.stack([np.eye(3), np.eye(3), np.zeros((3, 3))])})
+    for name, value in (("sigma_m_rad", True), ("sigma_b_rad_per_sqrt_s", 1e6), ("p0_rad2", -1.0),
+                        ("axial_stiffness_N_per_m", float("nan"))):
+        with pytest.raises(ValueError, match=f"expected {name} in"):
+            RobotCalibration(**good, **{name: value})
