@@ -97,6 +97,8 @@ def _cmd_identify(args: argparse.Namespace) -> int:
                   record=args.record, plot=not args.no_plot)
     summary.pop("_model"), summary.pop("_truth_model")
     _print_summary(summary, args.json)
+    for warning in summary["warnings"]:
+        print(f"tdcr identify: warning: {warning}", file=sys.stderr)
     return 0
 
 

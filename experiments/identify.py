@@ -124,7 +124,14 @@ def run(*, out: str | Path, plant: str | None = "sim", recording: str | Path | N
     ident.metadata.update({"from": source, "robot_toml": config.to_toml()})
     ident.save(out_path)
     result = {"model": str(out_path), "tendon": tendon, "n_modules": config.n_modules, "source": source,
-              "identified": summarize(ident)}
+              "identified": summarize(ident), "warnings": []}
+    from tdcr.ctrl.identify import DEAD_TIME_GRID_S, LAG_GRID_S
+
+    hm = ident.height_map
+    if hm.lag_s <= LAG_GRID_S[0] + 1e-9 or hm.dead_time_s <= DEAD_TIME_GRID_S[0] + 1e-9:
+        result["warnings"].append(f"the step response is faster than the fit resolves: lag {hm.lag_s:g} s and dead time "
+                                  f"{hm.dead_time_s:g} s sit at the grid's lower ends: the estimated height follows "
+                                  "the spool within a frame, faster than this frame rate resolves")
     if truth_model is not None:
         result["truth_identified"] = summarize(truth_model)
         result["identified_vs_truth"] = compare(ident, truth_model)
