@@ -51,6 +51,9 @@ RESET_OPTIONS = {"height": {"target_height_m"}, "shape": {"target_backbone_m"}}
 REWARD_SCALE_M = 0.010
 #: a joint this far past its bend limit is pressed into its stop
 STOP_MARGIN_DEG = 2.5
+#: the default tension limit, as a share of the servos' stall tension (the current limit): the height hold's
+#: 500 g load pulls ~21 N, the stall is 30 N
+TENSION_SHARE_OF_STALL = 0.9
 #: exponential smoothing of the servos' Present Current per reading (the measured tension limit)
 CURRENT_SMOOTHING = 0.2
 #: the observation's clock saturates here (a day)
@@ -103,6 +106,7 @@ class TendonRobotEnv(gym.Env):
     active_tendons : the servos with torque on (None: all); the others are torque-off, their tendons
         pay out freely and their entries of the action are ignored. The height task uses one tendon,
         chosen before the trial (the paper); holding an antagonist would buckle the chain into a zig-zag.
+    max_tension_N : the measured tension limit (default: 90 % of ``config.spool.stall_tension_N``, 27 N)
     record_sink : called with every measurement record the plant emits (e.g. a RecordingWriter's write)
     compensate_compression : the fused observer shortens its links by the tendons' tension (servo
         current; estimation/compression.py); False keeps the paper's fixed link length
@@ -116,7 +120,8 @@ class TendonRobotEnv(gym.Env):
     def __init__(self, task: str = "height", *, config: RobotConfig | None = None, n_modules: int | None = None,
                  plant: Any = "sim", observer: Any = "fused", joint_model=None, calibration=None, model=None,
                  target_height_m: float | None = 0.040, robot: int = 0, settle_s: float = 2.0,
-                 limit_hold_s: float = 5.0, max_tension_N: float = 40.0, active_tendons: tuple[int, ...] | None = None,
+                 limit_hold_s: float = 5.0, max_tension_N: float | None = None,
+                 active_tendons: tuple[int, ...] | None = None,
                  render_mode: str | None = None, record_sink=None, shape_targets: str = "reachable",
                  compensate_compression: bool = True) -> None:
         if task not in TASKS:
@@ -134,6 +139,8 @@ class TendonRobotEnv(gym.Env):
             _check_number("target_height_m", target_height_m, 0.0, 2 * reach, "m")
         _check_number("settle_s", settle_s, 0.0, MAX_TIME_S, "s")
         _check_number("limit_hold_s", limit_hold_s, 0.0, MAX_TIME_S, "s", lo_open=True)
+        if max_tension_N is None:  # below the servos' stall: a limit that fires before the current limit does
+            max_tension_N = TENSION_SHARE_OF_STALL * config.spool.stall_tension_N
         _check_number("max_tension_N", max_tension_N, 0.0, 1e6, "N", lo_open=True)
         try:
             check_seed(robot, "robot")

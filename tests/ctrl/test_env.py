@@ -200,3 +200,16 @@ def test_an_unreadable_current_fails_closed():
     assert terminated and "non-finite Present Current" in info["terminated_because"]
     assert np.all(env.plant.spools.goal_velocity_rad_s == 0.0)
 
+
+def test_the_default_tension_limit_fires_before_the_servo_stalls():
+    """Wound until the servo's current limit (its stall at 30 N of tendon), the default limit (90 % of it) ends the
+    episode on the measured tension; the height hold's load (~21 N) stays below it (tests/experiments)."""
+    env = TendonRobotEnv("height", n_modules=4, active_tendons=(0,), observer="quaternion")
+    assert env.max_tension_N == pytest.approx(0.9 * env.config.spool.stall_tension_N)
+    env.reset(seed=0)
+    for _ in range(600):
+        _, _, terminated, _, info = env.step(np.array([3.0, 0, 0, 0], dtype=np.float32))
+        if terminated:
+            break
+    assert terminated and f"over {env.max_tension_N} N" in info["terminated_because"], info.get("terminated_because")
+
