@@ -37,7 +37,7 @@ from gymnasium.error import ResetNeeded
 from scipy.spatial.transform import Rotation
 
 from tdcr.estimation.chain import joint_bends_rad
-from tdcr.estimation.compression import tension_from_current_N
+from tdcr.estimation.compression import smoothed_current, tension_from_current_N
 from tdcr.estimation.estimate import Estimate
 from tdcr.plants.checks import check_real, check_seed
 from tdcr.plants.factory import PLANT_KINDS, PLANT_METHODS, make_plant
@@ -54,8 +54,6 @@ STOP_MARGIN_DEG = 2.5
 #: the default tension limit, as a share of the servos' stall tension (the current limit): the height hold's
 #: 500 g load pulls ~21 N, the stall is 30 N
 TENSION_SHARE_OF_STALL = 0.9
-#: exponential smoothing of the servos' Present Current per reading (the measured tension limit)
-CURRENT_SMOOTHING = 0.2
 #: the observation's clock saturates here (a day)
 MAX_TIME_S = 86400.0
 
@@ -346,7 +344,7 @@ class TendonRobotEnv(gym.Env):
                         raise ValueError(f"a servo reported a non-finite Present Current at t = {r.t_s:.3f} s "
                                          f"({current.tolist()}): the tension limit cannot be checked")
                     # the servos' current smoothed over ~0.1 s (5 readings): one reading's noise is ~1 N of tension
-                    self._current_A = self._current_A + CURRENT_SMOOTHING * (current - self._current_A)
+                    self._current_A = smoothed_current(self._current_A, current)
                 elif isinstance(r, GroundTruth):
                     self._truth_for_info(r)
                     continue  # the one path of ground truth: into info, never to the observer

@@ -18,7 +18,7 @@ import numpy as np
 
 from tdcr.estimation.calibrate import CalibrationRefused
 from tdcr.estimation.coil_field import CoilFieldExtractor
-from tdcr.estimation.compression import tension_from_current_N
+from tdcr.estimation.compression import smoothed_current, tension_from_current_N
 from tdcr.plants.coil import neighbour_rest_point_C, reference_field_C
 from scipy.spatial.transform import Rotation
 
@@ -28,8 +28,6 @@ from tdcr.plants.robot import RobotConfig
 #: the loaded session must span this much summed tension, and give each fitted joint this many pulses
 MIN_TENSION_SPAN_N = 10.0
 MIN_PULSES = 6
-#: the servos' current smoothed per reading (~0.1 s at 50 Hz), as the observer does
-CURRENT_SMOOTHING = 0.2
 #: the chain must stay this straight (every board's tilt from the vertical), and the joints' fitted
 #: stiffness agree within this factor between its quartiles
 MAX_TILT_RAD = np.radians(5.0)
@@ -75,7 +73,7 @@ def fit_axial_stiffness(records, config: RobotConfig, iron_W: np.ndarray | None 
             c = np.asarray(r.current_A, dtype=float)
             if not np.all(np.isfinite(c)):  # an unreadable current: this reading is skipped
                 continue
-            current = c if current is None else current + CURRENT_SMOOTHING * (c - current)
+            current = smoothed_current(current, c)
         if isinstance(r, AttitudeFrame):  # the chain must stay straight: each board's tilt from the vertical
             z = Rotation.from_quat(r.quat_xyzw).apply([0.0, 0.0, 1.0])
             tilt = np.arccos(np.clip(np.abs(z[:, 2]), -1.0, 1.0))

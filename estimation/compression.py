@@ -24,6 +24,17 @@ import numpy as np
 MIN_LENGTH_SHARE = 0.8
 
 
+#: the servos' Present Current is smoothed per reading (~0.1 s, 5 readings at 50 Hz): one reading's noise is
+#: ~1 N of tension. One constant for the observer's compression, the env's tension limit and the loaded session.
+CURRENT_SMOOTHING = 0.2
+
+
+def smoothed_current(previous_A: np.ndarray | None, reading_A: np.ndarray) -> np.ndarray:
+    """The exponentially smoothed current after one more reading (the reading itself when there is none before)."""
+    reading = np.asarray(reading_A, dtype=float)
+    return reading if previous_A is None else previous_A + CURRENT_SMOOTHING * (reading - previous_A)
+
+
 def tension_from_current_N(current_A: np.ndarray, spool_radius_m: float, torque_constant_Nm_per_A: float) -> np.ndarray:
     """Each tendon's tension from its servo's Present Current, T = I k_t / r_spool (negative readings count as none)."""
     return np.maximum(np.asarray(current_A, dtype=float), 0.0) * torque_constant_Nm_per_A / spool_radius_m

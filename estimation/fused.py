@@ -32,6 +32,7 @@ from scipy.spatial.transform import Rotation
 from tdcr.estimation.calibration import AlignmentFit, about_z, alignment_rms, fit_alignment_report
 from tdcr.estimation.chain import backbone_points, tip_height_m
 from tdcr.estimation.coil_field import CoilFieldExtractor, CoilPulse
+from tdcr.estimation.compression import smoothed_current
 from tdcr.estimation.eskf import SegmentFilterBank
 from tdcr.estimation.estimate import Estimate, Health
 from tdcr.estimation.joint_model import JointModel
@@ -47,8 +48,6 @@ STALE_AFTER_S = 10.0
 #: window's fit, n ln(RSS_shared / RSS_apart) > k ln n (n pulses, k the origins added), and by at least this
 #: share of the RMS angle (a fit that gains less is noise, however many pulses)
 AUTO_MIN_RMS_GAIN = 0.05
-#: exponential smoothing of the servo current per reading (compression compensation): ~5 readings, 0.1 s
-CURRENT_SMOOTHING = 0.2
 #: the fixes kept in ``FusedObserver.fixes`` (the latest; ~14 min of a 9-module robot's pulses): memory stays
 #: bounded however long the run; ``on_fix`` streams every fix out
 FIX_HISTORY = 2048
@@ -327,7 +326,7 @@ class FusedObserver:
             if self._current_A is not None:  # a reading that is not a number keeps that servo's last value
                 c = np.where(np.isfinite(c), c, self._current_A)
             if np.all(np.isfinite(c)):
-                self._current_A = c if self._current_A is None else self._current_A + CURRENT_SMOOTHING * (c - self._current_A)
+                self._current_A = smoothed_current(self._current_A, c)
         if not isinstance(record, AttitudeFrame):
             return None
         chain = self.chain.update(record)

@@ -34,8 +34,8 @@ def robot_of(metadata: dict):
 
 
 def read_session(path: str | Path, what: str, warnings: list | None = None) -> tuple[list, dict]:
-    """(records, metadata) of a session recording; a corrupt one is refused (the calibration would rest on gaps),
-    a truncated one or one that did not end normally is used and named in ``warnings``."""
+    """(records, metadata) of a session recording (calibration, excitation); a corrupt one is refused (the fit would
+    rest on gaps), a truncated one or one that did not end normally is used and named in ``warnings``."""
     try:
         path = require_file(path, what, "an MCAP recording")
     except FileNotFoundError as err:

@@ -9,7 +9,6 @@ from ground truth, so the report shows what identifying from the estimate costs 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +17,11 @@ from tdcr.ctrl.identify import MODEL_KIND, IdentifiedModel, excitation_data, ide
 from tdcr.estimation.calibration import RobotCalibration
 from tdcr.estimation.fused import FusedObserver
 from tdcr.estimation.joint_model import JointModel
-from tdcr.experiments.recording import RecordingDamaged, RecordingReader, RecordingWriter, plot_path
+from tdcr.experiments.calibrate import read_session
+from tdcr.experiments.recording import RecordingWriter
 from tdcr.experiments.replay import recording_config
 from tdcr.plants.checks import check_int, check_seed
-from tdcr.plants.files import PNG_MAGIC, check_replaceable, is_npz_artifact, output_file, require_file
+from tdcr.plants.files import PNG_MAGIC, check_replaceable, is_npz_artifact, output_file
 from tdcr.plants.factory import PLANT_KINDS
 from tdcr.plants.robot import RobotConfig
 
@@ -67,19 +67,15 @@ def run(*, out: str | Path, plant: str | None = "sim", recording: str | Path | N
     record_path = output_file(record, "record", suffix=".mcap") if record is not None else None
     model = JointModel.load(joint_model) if isinstance(joint_model, (str, Path)) else joint_model
     truth_model = None
+    warnings: list[str] = []
     if recording is not None:
-        path = require_file(recording, "recording", "an MCAP recording of the excitation")
         if model is None or calibration is None:
             raise ValueError("identify: expected --joint-model and --calibration with a recording, got "
                              + " and ".join(n for n, v in (("no joint model", model), ("no calibration", calibration))
                                             if v is None))
-        with open(path, "rb") as f, RecordingReader(path, fileobj=f, size=os.fstat(f.fileno()).st_size) as reader:
-            records = list(reader)
-            report, metadata = reader.report, reader.metadata
-        if report.corrupt:
-            raise RecordingDamaged(f"identify: {path} is corrupt ({report.describe()}): record the excitation again")
-        config = config or recording_config(metadata, path)
-        source = str(path)
+        records, metadata = read_session(recording, "excitation recording", warnings)
+        config = config or recording_config(metadata, recording)
+        source = str(recording)
     else:
         if plant not in PLANT_KINDS:
             raise ValueError(f"identify: expected plant one of {', '.join(PLANT_KINDS)}, got {plant!r}")
@@ -124,7 +120,7 @@ def run(*, out: str | Path, plant: str | None = "sim", recording: str | Path | N
     ident.metadata.update({"from": source, "robot_toml": config.to_toml()})
     ident.save(out_path)
     result = {"model": str(out_path), "tendon": tendon, "n_modules": config.n_modules, "source": source,
-              "identified": summarize(ident), "warnings": []}
+              "identified": summarize(ident), "warnings": warnings}
     from tdcr.ctrl.identify import DEAD_TIME_GRID_S, LAG_GRID_S
 
     hm = ident.height_map

@@ -123,41 +123,42 @@ def _model_path(kind: str, config: RobotConfig, model: JointModel, robot: int, t
     return cached_file(kind, config.to_toml(), _weights_digest(model), robot, tendon, SESSIONS_VERSION, 1)
 
 
-def sim_identified_model(config: RobotConfig, *, robot: int = 0, tendon: int = 0, model: JointModel | None = None,
-                         calibration: RobotCalibration | None = None, use_cache: bool = True) -> IdentifiedModel:
-    """The MPC's model of robot ``robot`` and ``tendon``, identified from its excitation's records (the estimate)."""
+def _identified_models(config: RobotConfig, robot: int, tendon: int, model: JointModel | None,
+                       calibration: RobotCalibration | None, use_cache: bool) -> dict[str, IdentifiedModel]:
+    """Both models of robot ``robot`` and ``tendon`` from one excitation (cached): "estimate" (through the fused
+    observer) and "truth" (its ground truth, for scoring only)."""
     model = model or sim_joint_model(config)
-    path = _model_path("identified_model", config, model, robot, tendon)
-    if use_cache and path.exists():
-        return IdentifiedModel.load(path, config.n_modules)
+    paths = {kind: _model_path(f"{name}_model", config, model, robot, tendon)
+             for kind, name in (("estimate", "identified"), ("truth", "truth"))}
+    if use_cache and all(p.exists() for p in paths.values()):
+        return {kind: IdentifiedModel.load(p, config.n_modules) for kind, p in paths.items()}
     calibration = calibration or sim_calibration(config, model, robot=robot, use_cache=use_cache)
     from tdcr.estimation.fused import FusedObserver
 
     records = excitation_records(config, model, calibration, robot=robot, tendon=tendon)
-    observer = FusedObserver.from_calibration(config.n_boards, config.pivot_spacing_m, model, calibration,
-                                              headings="shared")
-    ident = identify(excitation_data(records, observer, tendon), config.pivot_spacing_m, tendon)
-    ident.metadata.update({"robot": robot, "plant": "sim"})
-    if use_cache:
-        ident.save(path)
-    return ident
+    observers = {"estimate": FusedObserver.from_calibration(config.n_boards, config.pivot_spacing_m, model,
+                                                            calibration, headings="shared"),
+                 "truth": TruthObserver(config)}
+    out = {}
+    for kind, observer in observers.items():
+        ident = identify(excitation_data(records, observer, tendon), config.pivot_spacing_m, tendon, source=kind)
+        ident.metadata.update({"robot": robot, "plant": "sim"})
+        if use_cache:
+            ident.save(paths[kind])
+        out[kind] = ident
+    return out
+
+
+def sim_identified_model(config: RobotConfig, *, robot: int = 0, tendon: int = 0, model: JointModel | None = None,
+                         calibration: RobotCalibration | None = None, use_cache: bool = True) -> IdentifiedModel:
+    """The MPC's model of robot ``robot`` and ``tendon``, identified from its excitation's records (the estimate)."""
+    return _identified_models(config, robot, tendon, model, calibration, use_cache)["estimate"]
 
 
 def truth_identified_model(config: RobotConfig, *, robot: int = 0, tendon: int = 0, model: JointModel | None = None,
                            use_cache: bool = True) -> IdentifiedModel:
     """The same excitation identified from ground truth (scoring only: what identifying from the estimate costs)."""
-    model = model or sim_joint_model(config)
-    path = _model_path("truth_model", config, model, robot, tendon)
-    if use_cache and path.exists():
-        return IdentifiedModel.load(path, config.n_modules)
-    calibration = sim_calibration(config, model, robot=robot, use_cache=use_cache)
-    records = excitation_records(config, model, calibration, robot=robot, tendon=tendon)
-    ident = identify(excitation_data(records, TruthObserver(config), tendon), config.pivot_spacing_m, tendon,
-                     source="truth")
-    ident.metadata.update({"robot": robot, "plant": "sim"})
-    if use_cache:
-        ident.save(path)
-    return ident
+    return _identified_models(config, robot, tendon, model, None, use_cache)["truth"]
 
 
 class TruthObserver:
