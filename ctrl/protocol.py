@@ -39,11 +39,12 @@ class HeightHoldProtocol:
 
 @dataclass
 class Trace:
-    """One env's trial: per control step, time (s), estimated and true height (m), command and spool (rad/s, rad)."""
+    """One env's trial: per control step, time (s), the estimated height and the height its scorer reports (m;
+    NaN without one), command and spool (rad/s, rad)."""
 
     t_s: np.ndarray
     h_est_m: np.ndarray
-    h_true_m: np.ndarray
+    h_scored_m: np.ndarray
     v_rad_s: np.ndarray
     spool_rad: np.ndarray
     initial_height_m: float
@@ -59,8 +60,12 @@ def _load_share(protocol: HeightHoldProtocol, t_s: float) -> float:
 
 
 def run_height_hold(envs, policies: list, protocol: HeightHoldProtocol, *, seed: int | list[int] = 0,
-                    tendon: int = 0, progress=None) -> list[Trace]:
+                    tendon: int = 0, progress=None, scored_height=None) -> list[Trace]:
     """Run the protocol on a gymnasium vector env (SyncVectorEnv / AsyncVectorEnv of TendonRobotEnv).
+
+    ``scored_height(info, i)``: the height env i is judged by after a step, from the step's info (the scoring
+    code's, in experiments/: on the simulated plant its true height); None: not scored (NaN in the trace).
+    The controller and this module see only the estimate.
 
     ``progress``: called with the control time after each step (e.g. a progress bar's update).
     An env that terminates keeps its trace up to there (the vector env's autoreset is ignored).
@@ -90,8 +95,8 @@ def run_height_hold(envs, policies: list, protocol: HeightHoldProtocol, *, seed:
         for i in range(n):
             if done[i]:
                 continue
-            true_h = info["true_tip_height_m"][i] if "true_tip_height_m" in info else np.nan
-            rows[i].append((float(obs["time_s"][i, 0]), float(obs["tip_height_m"][i, 0]), float(true_h),
+            scored = scored_height(info, i) if scored_height is not None else np.nan
+            rows[i].append((float(obs["time_s"][i, 0]), float(obs["tip_height_m"][i, 0]), float(scored),
                             float(actions[i, tendon]), float(obs["spool_rad"][i, tendon])))
             if terminated[i]:
                 done[i] = True

@@ -2,7 +2,8 @@
 
 Each trial runs the height-hold protocol (``ctrl/protocol.py``) on a vector of
 robots from an env factory (``tdcr tune``: simulated robots, each with its own manufacturing spread),
-and scores the true heights (:func:`height_hold_cost`). The study lives in a
+and scores the heights its scorer reports (:func:`height_hold_cost`; ``tdcr tune``: the simulated robots'
+true heights, passed in from experiments/), or the estimated heights without one. The study lives in a
 local SQLite file by default (``runs/tune/NAME.db``); ``storage`` may instead be
 a database URL (``postgresql://user@host/db``), so that workers on many
 machines add trials to one study: start ``tdcr tune --storage URL --study NAME``
@@ -40,15 +41,19 @@ MAX_RETRIES = 3
 FAILED_COST = 200.0
 
 
-def height_hold_cost(trace: Trace, protocol: HeightHoldProtocol) -> float:
-    """settling time + recovery time (s) + overshoot / 5 % + |steady-state error| / 1 mm, on the true height.
+def height_hold_cost(trace: Trace, protocol: HeightHoldProtocol, *, on: str = "scored") -> float:
+    """settling time + recovery time (s) + overshoot / 5 % + |steady-state error| / 1 mm, on the trace's scored
+    height (``on="scored"``) or its estimated one (``on="estimated"``).
 
-    A time that never comes (not settled, not recovered) counts as the whole trial; a
-    rejected or terminated trial costs FAILED_COST.
+    A time that never comes (not settled, not recovered) counts as the whole trial; a rejected or terminated
+    trial, or one without the height asked for, costs FAILED_COST.
     """
-    if trace.rejected or trace.terminated or len(trace.t_s) < 3 or not np.all(np.isfinite(trace.h_true_m)):
+    if on not in ("scored", "estimated"):
+        raise ValueError(f"tune: expected the cost on the 'scored' or the 'estimated' height, got {on!r}")
+    h = trace.h_scored_m if on == "scored" else trace.h_est_m
+    if trace.rejected or trace.terminated or len(trace.t_s) < 3 or not np.all(np.isfinite(h)):
         return FAILED_COST
-    m = height_hold_metrics(trace.t_s, trace.h_true_m, protocol.target_m, protocol.load_at_s)
+    m = height_hold_metrics(trace.t_s, h, protocol.target_m, protocol.load_at_s)
     settle = m["settling_time_s"] if m["settling_time_s"] is not None else protocol.seconds
     cost = settle + m["overshoot_pct"] / 5.0
     if protocol.load_at_s is not None:
@@ -177,12 +182,14 @@ def open_study(study: str, storage: str | None, *, out_dir: str | Path = "runs/t
 
 def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: int = 20, robots: int = 2,
          controller: str = "pid", seed: int = 0, out_dir: str | Path = "runs/tune", progress: bool = True,
-         seconds: float = 40.0, heartbeat_s: int = HEARTBEAT_S, make_env=None, height_map_of=None) -> dict:
+         seconds: float = 40.0, heartbeat_s: int = HEARTBEAT_S, make_env=None, height_map_of=None,
+         scored_height=None) -> dict:
     """Run ``trials`` trials of the study in this process; return the study's best so far and this worker's count.
 
     ``make_env(k)``: robot k's height-hold env (a picklable callable; tendon 0 active); ``height_map_of(config, k)``:
-    robot k's identified height map, for the MPC. ``tdcr tune`` passes the simulated robots'
-    (``tdcr.experiments.sim_robot``).
+    robot k's identified height map, for the MPC; ``scored_height(info, i)``: the height a trial is scored on
+    (:func:`~tdcr.ctrl.protocol.run_height_hold`; None: the estimate, all a robot without a reference has).
+    ``tdcr tune`` passes the simulated robots' (``tdcr.experiments.sim_robot``), scored on their true heights.
     """
     if make_env is None or (controller == "mpc" and height_map_of is None):
         raise ValueError("tune: expected the robots' env factory (and, for the MPC, their identified height maps), "
@@ -215,8 +222,10 @@ def tune(*, study: str = "height-hold-pid", storage: str | None = None, trials: 
 
             policies = [HeightMPC(c, tendon=0, target_m=protocol.target_m, height_map=maps[k], deadline="count",
                                   **params) for k, c in enumerate(configs)]
-        traces = run_height_hold(envs, policies, protocol, seed=[seed + 1000 * trial.number + k for k in range(robots)])
-        costs = [height_hold_cost(tr, protocol) for tr in traces]
+        traces = run_height_hold(envs, policies, protocol, seed=[seed + 1000 * trial.number + k for k in range(robots)],
+                                 scored_height=scored_height)
+        costs = [height_hold_cost(tr, protocol, on="scored" if scored_height is not None else "estimated")
+                 for tr in traces]
         trial.set_user_attr("costs", costs)
         return float(np.mean(costs))
 

@@ -44,7 +44,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     summary = run(recording=args.recording, observer=args.observer, joint_model=args.joint_model,
                   calibration=args.calibration, window_s=args.window_s, score_from_s=args.score_from_s,
-                  same_power_up=args.same_power_up, headings=args.headings)
+                  same_power_up=args.same_power_up, headings=args.headings, mocap=args.mocap, markers=args.markers,
+                  mocap_start_s=args.mocap_start_s)
     _print_summary(summary, args.json)
     for warning in summary["warnings"]:
         print(f"tdcr replay: warning: {warning}", file=sys.stderr)
@@ -111,11 +112,11 @@ def _cmd_height_hold(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(_finite(summary), allow_nan=False))
         return 0
-    for side in ("estimated", "true"):
-        if summary[side] is not None:
-            print(f"{side} height:")
+    for side in ("estimated", "true", "mocap"):
+        if summary.get(side) is not None:
+            print(f"{'motion-capture (simulated reference)' if side == 'mocap' else side} height:")
             _print_summary(summary[side], False)
-    rest = {k: v for k, v in summary.items() if k not in ("estimated", "true")}
+    rest = {k: v for k, v in summary.items() if k not in ("estimated", "true", "mocap")}
     _print_summary(rest, False)
     return 0
 
@@ -136,11 +137,12 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
 def _cmd_tune(args: argparse.Namespace) -> int:
     from tdcr.ctrl.tuning import tune
-    from tdcr.experiments.sim_robot import height_hold_env, height_map_of
+    from tdcr.experiments.sim_robot import height_hold_env, height_map_of, true_tip_height
 
     summary = tune(study=args.study, storage=args.storage, trials=args.trials, robots=args.robots,
                    controller=args.controller, seed=args.seed, out_dir=args.out, heartbeat_s=args.heartbeat_s, seconds=args.seconds,
-                   progress=not args.json and sys.stderr.isatty(), make_env=height_hold_env, height_map_of=height_map_of)
+                   progress=not args.json and sys.stderr.isatty(), make_env=height_hold_env, height_map_of=height_map_of,
+                   scored_height=true_tip_height)
     _print_summary(summary, args.json)
     return 0
 
@@ -245,6 +247,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--same-power-up", action="store_true",
                    help="the recording was made in the power-up of --calibration's window: use its q^0 and "
                         "heading origins, fuse from the first frame")
+    r.add_argument("--mocap", type=arg_input_file("a Motive CSV export"),
+                   help="score against this OptiTrack Motive CSV take instead of the recording's truth (docs/mocap.md)")
+    r.add_argument("--markers", type=arg_input_file("a marker map (.toml)"),
+                   help="the take's marker-to-segment map (TOML, docs/mocap.md)")
+    r.add_argument("--mocap-start-s", type=arg_real(-1e7, 1e7, unit="s"), default=0.0,
+                   help="the recording's time at the take's first frame (from your sync); the scoring fits the "
+                        "rest within +-0.1 s")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.set_defaults(func=_cmd_replay)
 

@@ -8,8 +8,12 @@ of eight bends (A_i, noise densities), saved as calibration.npz.
 Then each trial simulates ``init_s`` of its scenario (q^0 capture and the
 observers' heading check) followed by the scored ``seconds``: the calibration
 never sees a scored trial, as in the paper. Each trial's records go through
-every variant. Writes table.json, table.md and figure.png (like the
-paper's Fig. 5: backbones and RMSE over time of each scenario's first trial).
+every variant. Every trial is also filmed by a simulated Motive, written out as
+a Motive CSV (mocap/ beside the table) and read back through the importer that
+scores a real robot (experiments/motive.py); every figure is reported against
+exact truth and against that reference, with the reference's own floor.
+Writes table.json, table.md and figure.png (like the paper's Fig. 5:
+backbones and RMSE over time of each scenario's first trial).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from tdcr.estimation.joint_data import JointDataset
 from tdcr.estimation.observers import VARIANTS, make_observer
 from tdcr.estimation.training import train_joint_model
 from tdcr.experiments.metrics import align, drift_mm_per_50s, fix_errors_deg, magnetic_errors, score
+from tdcr.experiments.reference import PAPER_FLOOR_MM, mocap_reference, seen_estimates, seen_fixes
 from tdcr.experiments.sim_robot import sim_calibration
 from tdcr.plants.measurements import GroundTruth
 from tdcr.plants.robot import RobotConfig
@@ -46,6 +51,54 @@ def markdown_table(result: dict, metric: str) -> str:
         cells = [result["scenarios"][n][v][metric] for n in names] + [result["pooled"][v][metric]]
         rows.append(f"| {v} | " + " | ".join(f"{m:.1f} +- {s:.1f}" for m, s in cells) + " |")
     return head + "\n".join(rows) + "\n"
+
+
+def tables(per: dict) -> dict:
+    """{"scenarios": {name: {variant: {metric: [mean, std]}}}, "pooled": {variant: {metric: [mean, std]}}}."""
+    return {"scenarios": {n: {v: {m: _mean_std(x) for m, x in d.items()} for v, d in per[n].items()} for n in per},
+            "pooled": {v: {m: _mean_std([x for n in per for x in per[n][v][m]]) for m in ("backbone_rmse_mm", "tip_rmse_mm")}
+                       for v in VARIANTS}}
+
+
+def _fix_summary(errors: list[np.ndarray]) -> dict | None:
+    return magnetic_errors(np.concatenate(errors)).as_dict() if sum(len(f) for f in errors) else None
+
+
+def floor_table(floors: dict[str, list]) -> dict:
+    """Per scenario, the reference against exact truth over its trials: backbone and tip RMSE, the share of
+    frames with a reconstructed interior segment and of frames dropped (tip lost); and the best trial."""
+    out = {}
+    for name, refs in floors.items():
+        rec = [r.reconstruction for r in refs]
+        out[name] = {"backbone_rmse_mm": _mean_std([r.floor.backbone_rmse_mm for r in refs]),
+                     "tip_rmse_mm": _mean_std([r.floor.tip_rmse_mm for r in refs]),
+                     "reconstructed_share": _mean_std([x.reconstructed_share for x in rec]),
+                     "dropped_share": _mean_std([x.dropped_frames / x.frames for x in rec])}
+    every = [r.floor.backbone_rmse_mm for refs in floors.values() for r in refs]
+    out["best_trial_backbone_rmse_mm"] = round(float(min(every)), 2) if every else None
+    return out
+
+
+def mocap_markdown(mocap: dict) -> str:
+    """The tables against the reference, and the reference's floor beside the paper's."""
+    lines = ["### Backbone RMSE (mm)\n", markdown_table(mocap, "backbone_rmse_mm"), "### Tip RMSE (mm)\n",
+             markdown_table(mocap, "tip_rmse_mm"), "### The reference against exact truth (its floor)\n",
+             "| Scenario | Backbone (mm) | Tip (mm) | Frames reconstructed | Frames dropped |", "|---|---|---|---|---|"]
+    for name, f in mocap["floor"].items():
+        if name == "best_trial_backbone_rmse_mm":
+            continue
+        lines.append(f"| {name} | {f['backbone_rmse_mm'][0]:.1f} +- {f['backbone_rmse_mm'][1]:.1f} | "
+                     f"{f['tip_rmse_mm'][0]:.1f} +- {f['tip_rmse_mm'][1]:.1f} | "
+                     f"{100 * f['reconstructed_share'][0]:.0f} % | {100 * f['dropped_share'][0]:.0f} % |")
+    p = mocap["paper_floor_mm"]
+    lines.append(f"\nBest trial {mocap['floor']['best_trial_backbone_rmse_mm']} mm. The paper's floor: "
+                 f"{p['without_contact']} mm without contact, {p['with_contact']} mm with contact, {p['best_trial']} mm "
+                 f"in its best trial.\n")
+    m = mocap["magnetic_fix_error_deg"]
+    if m is not None:
+        lines.append(f"Magnetic fixes against the reference ({m['fixes']}): median {m['median_deg']:.1f} deg, "
+                     f"RMS {m['rms_deg']:.1f} deg, p95 {m['p95_deg']:.1f} deg\n")
+    return "\n".join(lines)
 
 
 def observe(variant: str, config: RobotConfig, model, calibration: RobotCalibration, records: list, init_s: float):
@@ -122,40 +175,61 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         bar = tqdm(total=len(scenarios.NAMES) * trials + (cyclic_s > 0) + (hold_s > 0), unit="run", desc="evaluate",
                    leave=False)
     per: dict[str, dict[str, dict[str, list[float]]]] = {}
-    fix_errors: list[np.ndarray] = []
+    per_ref: dict[str, dict[str, dict[str, list[float]]]] = {}
+    floors: dict[str, list] = {}
+    fix_errors: dict[str, list[np.ndarray]] = {"truth": [], "mocap": []}
     figure_trials: dict[str, dict] = {}
+    scratch = None
+    if outputs is None:
+        import tempfile
+
+        scratch = tempfile.TemporaryDirectory(prefix="tdcr-mocap-")
+        mocap_dir = Path(scratch.name)
+    else:
+        mocap_dir = out / "mocap"
     try:
         for name in scenarios.NAMES:
             per[name] = {v: {"backbone_rmse_mm": [], "tip_rmse_mm": []} for v in VARIANTS}
+            per_ref[name] = {v: {"backbone_rmse_mm": [], "tip_rmse_mm": []} for v in VARIANTS}
+            floors[name] = []
             for k in range(trials):
                 trial_seed = 1000 * (1 + scenarios.NAMES.index(name)) + k + seed
                 sc = scenarios.build(name, config, trial_seed)
                 plant = sc.make_plant(config, trial_seed, robot_seed=seed)
                 records = [r for frame in sc.frames(plant, init_s + seconds) for r in frame]
-                truth = [r for r in records if isinstance(r, GroundTruth) and r.t_s >= init_s]
+                all_truth = [r for r in records if isinstance(r, GroundTruth)]
+                truth = [r for r in all_truth if r.t_s >= init_s]
+                ref = mocap_reference(all_truth, config, planar=sc.planar, seed=trial_seed, folder=mocap_dir,
+                                      stem=f"{name}-{k}", from_s=init_s, obstacles=sc.obstacles,
+                                      held_modules=sc.hand.modules if sc.hand is not None else ())
+                floors[name].append(ref)
                 for v in VARIANTS:
                     est, fixes = observe(v, config, model, calibration, records, init_s)
-                    s = score(est, truth)
-                    if v == "fused":
-                        fix_errors.append(fix_errors_deg(fixes, truth,
-                                                         align(est, truth)))
-                    if k == 0:
-                        figure_trials.setdefault(name, {})[v] = align(est, truth)
-                    per[name][v]["backbone_rmse_mm"].append(s.backbone_rmse_mm)
-                    per[name][v]["tip_rmse_mm"].append(s.tip_rmse_mm)
+                    seen = (seen_estimates(est, ref.truth), seen_fixes(fixes, ref.truth))
+                    for against, tr, table, (e, f) in (("truth", truth, per, (est, fixes)),
+                                                       ("mocap", ref.truth, per_ref, seen)):
+                        s = score(e, tr)
+                        if v == "fused":
+                            fix_errors[against].append(fix_errors_deg(f, tr, align(e, tr)))
+                        if k == 0 and against == "truth":
+                            figure_trials.setdefault(name, {})[v] = align(est, tr)
+                        table[name][v]["backbone_rmse_mm"].append(s.backbone_rmse_mm)
+                        table[name][v]["tip_rmse_mm"].append(s.tip_rmse_mm)
                 if bar is not None:
                     bar.update(1)
         drift = drift_runs(config, model, calibration, seed, init_s, {"cyclic": cyclic_s, "hold": hold_s}, bar)
     finally:
         if bar is not None:
             bar.close()
+        if scratch is not None:
+            scratch.cleanup()
     result = {
-        "scenarios": {n: {v: {m: _mean_std(x) for m, x in d.items()} for v, d in per[n].items()} for n in per},
-        "pooled": {v: {m: _mean_std([x for n in per for x in per[n][v][m]]) for m in ("backbone_rmse_mm", "tip_rmse_mm")}
-                   for v in VARIANTS},
+        **tables(per),
         "drift_mm_per_50s": drift,
-        "magnetic_fix_error_deg": (magnetic_errors(np.concatenate(fix_errors)).as_dict()
-                                   if sum(len(f) for f in fix_errors) else None),
+        "magnetic_fix_error_deg": _fix_summary(fix_errors["truth"]),
+        "mocap": {**tables(per_ref), "magnetic_fix_error_deg": _fix_summary(fix_errors["mocap"]),
+                  "floor": floor_table(floors), "paper_floor_mm": PAPER_FLOOR_MM,
+                  "files": None if outputs is None else str(mocap_dir)},
         "joint_model_holdout_median_deg": round(report.holdout_median_deg, 3),
         "trials": trials, "seconds": seconds, "init_s": init_s, "seed": seed, "cyclic_s": cyclic_s, "hold_s": hold_s,
     }
@@ -166,7 +240,8 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
         calibration.save(outputs["calibration.npz"])
         write_text_atomically(outputs["table.md"], "## Backbone RMSE (mm)\n\n" + markdown_table(result, "backbone_rmse_mm")
                               + "\n## Tip RMSE (mm)\n\n" + markdown_table(result, "tip_rmse_mm")
-                              + "\n## Drift (mm / 50 s)\n\n" + drift_table(result))
+                              + "\n## Drift (mm / 50 s)\n\n" + drift_table(result)
+                              + "\n## Against the motion-capture reference\n\n" + mocap_markdown(result["mocap"]))
         from tdcr.experiments.plots import plot_evaluation
 
         plot_evaluation(outputs["figure.png"], figure_trials)

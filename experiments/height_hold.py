@@ -6,8 +6,10 @@ rejected if the initial height exceeds straight by 5 mm; target 40 mm; a
 500 g tip load attached at 24 s of control (hung on by hand: its weight is
 taken over linearly in ``load_ramp_s``); ``seconds`` (>= 40) of control.
 The controller sees only the fused estimate; the metrics
-(:func:`ctrl.step_response.height_hold_metrics`) are computed on both
-the estimated and the true height. Writes the recording (MCAP) and a figure
+(:func:`ctrl.step_response.height_hold_metrics`) are computed on the
+estimated height, the true height, and the height a simulated motion-capture
+reference reports (``mocap``: the take written beside the recording as a
+Motive CSV and read back through the importer, experiments/motive.py). Writes the recording (MCAP) and a figure
 like the paper's Fig. 6(b)(iii).
 """
 
@@ -22,6 +24,7 @@ from tdcr.experiments.recording import RecordingWriter, plot_path
 from tdcr.plants.files import output_file
 from tdcr.ctrl.protocol import HeightHoldProtocol, run_height_hold
 from tdcr.ctrl.step_response import height_hold_metrics
+from tdcr.plants.measurements import GroundTruth
 from tdcr.plants.robot import RobotConfig
 
 CONTROLLERS = ("pid", "mpc")
@@ -45,6 +48,38 @@ def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float
     from tdcr.ctrl.mpc import HeightMPC
 
     return HeightMPC(config, tendon=tendon, target_m=target_m, height_map=height_map, deadline=deadline, **(gains or {}))
+
+
+def _against_mocap(trace, truths: list, env, config: RobotConfig, seed: int, target_m: float, load_at_s,
+                   out_path: Path | None) -> tuple[dict, np.ndarray]:
+    """The trial's metrics against a simulated motion-capture reference (experiments/reference.py): the take is
+    written beside the recording (``<stem>-mocap.csv`` and its marker map) and read back through the importer;
+    its time offset is fitted to the estimated height over the scoring's grid. Returns (metrics, the reference's
+    height at the control steps, NaN where it did not see the tip)."""
+    import tempfile
+
+    from tdcr.experiments.metrics import DEFAULT_OFFSETS_S
+    from tdcr.experiments.reference import mocap_reference, where_seen
+
+    with tempfile.TemporaryDirectory(prefix="tdcr-mocap-") as scratch:
+        folder = out_path.parent if out_path is not None else Path(scratch)
+        stem = (out_path.stem if out_path is not None else "height-hold") + "-mocap"
+        ref = mocap_reference(truths, config, planar=False, seed=seed, folder=folder, stem=stem, from_s=env.t0_s)
+    L = config.pivot_spacing_m
+    t_ref = np.array([g.t_s for g in ref.truth]) - env.t0_s
+    h_ref = np.array([g.tip_height_m(L) for g in ref.truth])
+    seen = where_seen(trace.t_s + env.t0_s, ref.truth)
+    if np.sum(seen) < 3:
+        raise ValueError("height hold: the simulated reference saw the tip at fewer than 3 control steps")
+    cost = [np.mean((np.interp(trace.t_s[seen] + dt, t_ref, h_ref) - trace.h_est_m[seen]) ** 2) for dt in DEFAULT_OFFSETS_S]
+    dt = float(DEFAULT_OFFSETS_S[int(np.argmin(cost))])
+    h = np.where(seen, np.interp(trace.t_s + dt, t_ref, h_ref), np.nan)
+    metrics = height_hold_metrics(trace.t_s[seen], h[seen], target_m, load_at_s)
+    metrics["time_offset_ms"] = round(1e3 * dt, 1)
+    finite = seen & np.isfinite(trace.h_scored_m)
+    metrics["reference_height_rmse_mm"] = round(float(1e3 * np.sqrt(np.mean((h[finite] - trace.h_scored_m[finite]) ** 2))), 3)
+    metrics["files"] = [str(ref.csv_path), str(ref.map_path)] if out_path is not None else []
+    return metrics, h
 
 
 def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, target_m: float = 0.040,
@@ -74,7 +109,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     import gymnasium as gym
 
     from tdcr.ctrl.identify import IdentifiedModel
-    from tdcr.experiments.sim_robot import height_hold_env, sim_identified_model
+    from tdcr.experiments.sim_robot import height_hold_env, sim_identified_model, true_tip_height
 
     if env is None:
         env = height_hold_env(robot, n_modules=n_modules, tendon=tendon, target_height_m=target_m)
@@ -94,11 +129,19 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     out_path = output_file(out, "out", suffix=".mcap") if out is not None else None
     png = plot_path(out_path) if plot and out_path is not None else None
     writer = None
+    truths: list = []          # the simulator's truth, filmed afterwards by the simulated Motive
+
+    def sink(record) -> None:
+        if isinstance(record, GroundTruth):
+            truths.append(record)
+        if writer is not None:
+            writer.write(record)
+
     if out_path is not None:
         writer = RecordingWriter(out_path, {"experiment": "height-hold", "controller": controller, "seed": seed,
                                             "robot_toml": config.to_toml(), "source": plant,
                                             "target_height_m": target_m, "load_at_s": load_at_s})
-        env.record_sink = writer.write
+    env.record_sink = sink
     bar = None
     if progress:
         from tqdm import tqdm
@@ -107,7 +150,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     envs = gym.vector.SyncVectorEnv([lambda: env], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
     ended = "completed"
     try:
-        (trace,) = run_height_hold(envs, [policy], protocol, seed=seed, tendon=tendon,
+        (trace,) = run_height_hold(envs, [policy], protocol, seed=seed, tendon=tendon, scored_height=true_tip_height,
                                    progress=(lambda t: bar.update(round(t, 1) - bar.n)) if bar else None)
     except BaseException as err:
         ended = "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
@@ -117,9 +160,9 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     finally:
         if bar is not None:
             bar.close()
+        env.record_sink = None
         if writer is not None:
             writer.close(ended)
-            env.record_sink = None
             if ended != "completed" and png is not None:
                 png.unlink(missing_ok=True)  # the figure of the recording this run replaced
     if trace.rejected:
@@ -131,10 +174,15 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         "initial_height_mm": round(1e3 * trace.initial_height_m, 3), "seconds": round(float(trace.t_s[-1]), 3),
         "terminated": trace.terminated, "terminated_because": trace.terminated_because,
         "estimated": height_hold_metrics(trace.t_s, trace.h_est_m, target_m, load_at_s),
-        "true": (height_hold_metrics(trace.t_s, trace.h_true_m, target_m, load_at_s)
-                 if np.all(np.isfinite(trace.h_true_m)) else None),
+        "true": (height_hold_metrics(trace.t_s, trace.h_scored_m, target_m, load_at_s)
+                 if np.all(np.isfinite(trace.h_scored_m)) else None),
         "solver": getattr(policy, "stats", None),
     }
+    result["mocap"] = None
+    if truths and len(trace.t_s) >= 3:
+        result["mocap"], h_mocap = _against_mocap(trace, truths, env, config, seed, target_m, load_at_s, out_path)
+    else:
+        h_mocap = None
     outputs = []
     if out_path is not None:
         outputs.append(str(out_path))
@@ -142,7 +190,9 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
             from tdcr.experiments.plots import plot_height_hold
 
             outputs.append(str(plot_height_hold(png, trace.t_s, trace.h_est_m,
-                                                trace.h_true_m, trace.v_rad_s, target_m, load_at_s,
-                                                title=f"height hold, {controller}")))
+                                                trace.h_scored_m, trace.v_rad_s, target_m, load_at_s,
+                                                title=f"height hold, {controller}", h_mocap_m=h_mocap)))
+        if result["mocap"] is not None:
+            outputs += result["mocap"].pop("files")
     result["outputs"] = outputs
     return result

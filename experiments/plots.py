@@ -100,9 +100,10 @@ def plot_evaluation(path: str | Path, trials: dict) -> Path:
 
 
 def plot_height_hold(path: str | Path, t_s: np.ndarray, h_est_m: np.ndarray, h_true_m: np.ndarray,
-                     v_rad_s: np.ndarray, target_m: float, load_at_s: float | None, *, title: str = "") -> Path:
-    """Like the paper's Fig. 6(b)(iii): target, estimated and true tip height over time, the load marked,
-    with the spool velocity below."""
+                     v_rad_s: np.ndarray, target_m: float, load_at_s: float | None, *, title: str = "",
+                     h_mocap_m: np.ndarray | None = None) -> Path:
+    """Like the paper's Fig. 6(b)(iii): target, estimated and true tip height over time (and the motion-capture
+    reference's, ``h_mocap_m``, NaN where it did not see the tip), the load marked, with the spool velocity below."""
     plt = _pyplot()
     fig, (ax_h, ax_v) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, height_ratios=[3, 1], constrained_layout=True)
     ax_h.axhline(1e3 * target_m, color="gray", ls="--", lw=1, label="target")
@@ -110,6 +111,8 @@ def plot_height_hold(path: str | Path, t_s: np.ndarray, h_est_m: np.ndarray, h_t
     ax_h.plot(t_s, 1e3 * h_est_m, color="tab:orange", label="estimated (fused)")
     if np.all(np.isfinite(h_true_m)):
         ax_h.plot(t_s, 1e3 * h_true_m, color="black", lw=1, label="true")
+    if h_mocap_m is not None:
+        ax_h.plot(t_s, 1e3 * h_mocap_m, color="tab:green", lw=1, ls="--", label="motion capture (simulated)")
     for ax in (ax_h, ax_v):
         if load_at_s is not None:
             ax.axvline(load_at_s, color="tab:red", lw=1, ls=":")

@@ -18,6 +18,7 @@ import numpy as np
 from tdcr.estimation.estimate import Health
 from tdcr.estimation.inputs import check_round
 from tdcr.estimation.observers import make_observer
+from tdcr.experiments.reference import where_seen
 from tdcr.experiments.metrics import StreamingScore
 from tdcr.experiments.recording import RecordingError, RecordingReader
 from tdcr.plants.config_io import ConfigError
@@ -43,7 +44,8 @@ def recording_config(metadata: dict, path: str | Path) -> RobotConfig:
 
 def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str | Path | None = None,
         calibration: str | Path | None = None, window_s: float = 45.0, score_from_s: float | None = None,
-        same_power_up: bool = False, headings: str = "auto") -> dict:
+        same_power_up: bool = False, headings: str = "auto", mocap: str | Path | None = None,
+        markers: str | Path | None = None, mocap_start_s: float = 0.0) -> dict:
     """Feed every record of ``recording`` to ``observer``; return a summary and, with truth, the scores.
 
     ``joint_model`` is the artifact the ``fused`` and ``magnetic`` variants need; ``calibration`` a
@@ -59,6 +61,11 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
     or a live ``.partial`` grows meanwhile). The summary carries the read report
     (``complete``, ``corrupt``, ``truncated``, ``damage``, ``records_lost``, ``ended``), how many
     estimates carried each health flag, and ``warnings``; a damaged file is scored on what survived.
+
+    ``mocap``: score against a Motive CSV take instead of the recording's own truth (``markers``: its marker
+    map, docs/mocap.md; ``mocap_start_s``: the recording's time at the take's first frame, from your sync;
+    the scoring then fits the residual offset within +-0.1 s). Estimates where the take lost the tip are
+    not scored.
     """
     try:
         path = require_file(recording, "recording", "an MCAP file")
@@ -68,12 +75,34 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
         size = os.fstat(f.fileno()).st_size
         with RecordingReader(path, fileobj=f, size=size) as reader:
             metadata = reader.metadata
+        reference = _mocap_reference(mocap, markers, mocap_start_s, recording_config(metadata, path))
         return _replay(path, f, size, metadata, observer, joint_model, calibration, window_s, score_from_s,
-                       same_power_up, headings)
+                       same_power_up, headings, reference)
+
+
+def _mocap_reference(mocap, markers, start_s: float, config) -> dict | None:
+    """The take's reconstructed truth and what the import met, or None without a take."""
+    if mocap is None and markers is None:
+        return None
+    if mocap is None or markers is None:
+        raise ValueError("replay: expected a Motive CSV take and its marker map together (--mocap and --markers), "
+                         f"got only the {'take' if markers is None else 'marker map'}")
+    if not np.isfinite(start_s):
+        raise ValueError(f"replay: mocap_start_s: expected a finite time in seconds, got {start_s!r}")
+    from tdcr.experiments.motive import read_motive_csv, reconstruct
+    from tdcr.plants.mocap import MarkerMap
+
+    marker_map = MarkerMap.load(markers)
+    marker_map.check_robot(config.n_modules)
+    take, csv_report = read_motive_csv(mocap, marker_map.up_axis)
+    truth, rec = reconstruct(take, marker_map, config.pivot_spacing_m, start_s=start_s)
+    return {"truth": truth, "summary": {"file": str(mocap), "take": take.take_name, **rec.as_dict(),
+                                        "rows_malformed": csv_report.rows_malformed,
+                                        "first_malformed_row": csv_report.first_malformed_row}}
 
 
 def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model, calibration, window_s: float,
-            score_from_s: float | None, same_power_up: bool, headings: str) -> dict:
+            score_from_s: float | None, same_power_up: bool, headings: str, reference: dict | None = None) -> dict:
     from tdcr.plants.checks import check_seconds
 
     check_seconds(window_s, "window_s", allow_zero=True)
@@ -105,10 +134,12 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
         frames = estimates = 0
         t_first = None
         flags = {flag.name: 0 for flag in Health if flag}
+        if reference is not None:     # the take's truth, all of it first (the pairing holds what it needs)
+            yield from reference["truth"]
         with RecordingReader(path, fileobj=f, size=size) as r:
             for record in r:
                 if isinstance(record, GroundTruth):
-                    if t_first is not None and record.t_s >= t_first + score_from_s:
+                    if reference is None and t_first is not None and record.t_s >= t_first + score_from_s:
                         yield record
                     continue
                 if isinstance(record, AttitudeFrame):
@@ -125,7 +156,7 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
                     for flag in Health:
                         if flag and np.any(e.health & flag):
                             flags[flag.name] += 1
-                    if e.t_s >= t_first + score_from_s:
+                    if e.t_s >= t_first + score_from_s and (reference is None or where_seen([e.t_s], reference["truth"])[0]):
                         yield e
             seen = (r.report.digest, r.report.records, [str(d) for d in r.report.damage], frames, estimates)
             if "seen" in last and last["seen"] != seen:  # the same open file, rewritten in place meanwhile
@@ -181,7 +212,20 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
     if fit.truths == 0 and fit.estimates == 0 and last["estimates"] > 0:
         warnings.append(f"nothing was scored: the recording ends before scoring starts ({score_from_s:g} s after its "
                         "first frame; --score-from-s sets it)")
+    if reference is not None:
+        m = out["mocap"] = reference["summary"]
+        if m["rows_malformed"]:
+            warnings.append(f"the take had {m['rows_malformed']} malformed rows (first at row {m['first_malformed_row']}): "
+                            "skipped, no later row moved")
+        if m["dropped_frames"]:
+            warnings.append(f"the take lost the tip in {m['dropped_frames']} of {m['frames']} frames: estimates there "
+                            "are not scored")
+        if fit.truths and not fit.estimates:
+            warnings.append("the take and the recording do not overlap in time (check --mocap-start-s)")
     if fit.truths and fit.estimates:
         out.update(scorer.scores().as_dict())
+        if reference is not None and abs(out["time_offset_ms"]) >= 1e3 * 0.1 - 1e-6:
+            warnings.append("the fitted time offset sits at the end of its +-0.1 s grid: the take's start "
+                            "(--mocap-start-s) is probably off")
     out["warnings"] = warnings
     return out

@@ -236,3 +236,10 @@ def height_hold_env(robot: int, *, n_modules: int = 8, tendon: int = 0, **kwargs
 def height_map_of(config: RobotConfig, robot: int, tendon: int = 0):
     """Simulated robot ``robot``'s identified height map (the MPC's model in the tuner)."""
     return sim_identified_model(config, robot=robot, tendon=tendon).height_map
+
+
+def true_tip_height(info: dict, i: int) -> float:
+    """Env i's true tip height from a vector env's step info: the simulated plant's scoring height, for the
+    height-hold protocol and the tuner (``ctrl/protocol.run_height_hold``'s ``scored_height``). NaN where the
+    plant reports no truth (a real robot)."""
+    return float(info["true_tip_height_m"][i]) if "true_tip_height_m" in info else float("nan")

@@ -4,7 +4,8 @@ Walks the syntax tree of every module in estimation/ and ctrl/ (comments and doc
 and fails on: an import of the simulator (``tdcr.plants.sim``) or of a higher layer
 (``tdcr.experiments``); a read of the simulator's realism switches, manufacturing spread or seeds;
 a call of the simulated plant's private physics (its true tendon tension); ground truth anywhere but
-the env's one named path into ``info``.
+the env's one named path into ``info``; a read of the truth's ``info["true_*"]`` keys (scoring lives in
+experiments/: the height-hold protocol and the tuner take the scoring height as a function).
 """
 
 import ast
@@ -52,6 +53,10 @@ def violations(path: Path, root: Path = ROOT) -> list[str]:
             isinstance(node, ast.alias) and node.name == "GroundTruth")
         if truth and rel not in TRUTH_ALLOWED:
             out.append(f"{rel}:{getattr(node, 'lineno', '?')}: uses GroundTruth")
+        # the env's truth leaves it under info["true_*"]: only scoring code (experiments/) reads those keys
+        if (isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("true_")
+                and rel not in TRUTH_ALLOWED):
+            out.append(f"{rel}:{node.lineno}: names the truth's info key {node.value!r}")
     return sorted(set(out))
 
 
@@ -80,6 +85,7 @@ def test_truth_enters_the_env_only_through_its_named_path():
     ("def f(plant):\n    return plant.tendon_tension_N()\n", "calls the simulated plant's true tension"),
     ("def f(make, k):\n    return make(robot_seed=k)\n", "takes robot_seed"),
     ("from tdcr.plants.measurements import GroundTruth\n", "uses GroundTruth"),
+    ("def f(info):\n    return info['true_tip_height_m']\n", "names the truth's info key"),
 ])
 def test_the_walk_sees_each_kind_of_violation(tmp_path, snippet, expected):
     """The walk itself can fail: each kind of crossing, planted in a module of estimation/, is found."""

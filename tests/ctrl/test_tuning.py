@@ -31,6 +31,11 @@ def test_cost_adds_settling_recovery_overshoot_and_error():
     cost = height_hold_cost(_trace(h, t), p)
     assert cost == pytest.approx(np.log(20.0) + np.log(4.5), abs=0.15)  # settle + recover, no overshoot, no error
     assert height_hold_cost(_trace(h, t, terminated=True), p) == FAILED_COST
+    # a robot without a scorer (no truth, no reference): its scored height is NaN; the tuner then costs the estimate
+    unscored = Trace(t, h, np.full_like(t, np.nan), np.zeros_like(t), np.zeros_like(t), initial_height_m=0.0,
+                     rejected=False, terminated=False, terminated_because=None)
+    assert height_hold_cost(unscored, p) == FAILED_COST
+    assert height_hold_cost(unscored, p, on="estimated") == pytest.approx(cost)
     assert height_hold_cost(_trace(h, t, rejected=True), p) == FAILED_COST
     never = height_hold_cost(_trace(0.040 + 0.005 * np.sin(t), t), p)
     assert never > 2 * p.seconds  # never settles, never recovers
@@ -40,10 +45,12 @@ def test_a_local_study_runs_on_two_robots_and_resumes(tmp_path):
     import optuna
 
     from tdcr.ctrl.tuning import tune
-    from tdcr.experiments.sim_robot import height_hold_env
+    from tdcr.experiments.sim_robot import height_hold_env, true_tip_height
 
-    first = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False, make_env=height_hold_env)
-    again = tune(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False, make_env=height_hold_env)
+    kw = dict(study="local", trials=1, robots=2, out_dir=tmp_path, progress=False, make_env=height_hold_env,
+              scored_height=true_tip_height)
+    first = tune(**kw)
+    again = tune(**kw)
     assert first["trials_in_study"] == 1 and again["trials_in_study"] == 2
     assert (tmp_path / "local.db").exists()
     assert first["study"] == again["study"] == "local" and first["storage"] == again["storage"]

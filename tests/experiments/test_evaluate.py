@@ -60,3 +60,22 @@ def test_evaluate_writes_a_table_of_every_variant_and_scenario(tmp_path):
     from tdcr.estimation.calibration import RobotCalibration
 
     assert RobotCalibration.load(tmp_path / "calibration.npz").n_boards == 10
+    # every figure again against the simulated motion-capture reference, read back from its Motive CSV files
+    mocap = result["mocap"]
+    assert set(mocap["scenarios"]) == set(NAMES) and set(mocap["pooled"]) == set(VARIANTS)
+    assert len(list((tmp_path / "mocap").glob("*.csv"))) == len(NAMES) * trials
+    assert {p.name for p in (tmp_path / "mocap").glob("*.toml")} == {"markers-planar.toml", "markers-3d.toml"}
+    for name in NAMES:
+        floor = mocap["floor"][name]["backbone_rmse_mm"][0]
+        # the reference's own error (placement 1 mm, jitter, reconstruction, its fitted frame): near the paper's
+        # 2.0 mm without contact, never zero
+        assert 0.3 < floor < 10.0, (name, floor)
+        for v in ("fused", "quaternion"):
+            true = result["scenarios"][name][v]["backbone_rmse_mm"][0]
+            ref = mocap["scenarios"][name][v]["backbone_rmse_mm"][0]
+            # the triangle inequality in RMS, with slack for the two comparisons' own fitted frames (and for
+            # the frames the reference lost): a reference scored across its gaps breaks it
+            assert abs(ref - true) <= floor + 2.0, (name, v, ref, true, floor)
+    assert mocap["floor"]["best_trial_backbone_rmse_mm"] <= min(mocap["floor"][n]["backbone_rmse_mm"][0] for n in NAMES)
+    assert mocap["magnetic_fix_error_deg"]["fixes"] > 0
+    assert "Against the motion-capture reference" in (tmp_path / "table.md").read_text()

@@ -26,6 +26,12 @@ def test_pid_reaches_holds_and_recovers_from_the_load(tmp_path):
 
     rec = read_recording(out)
     assert rec.complete and rec.metadata["experiment"] == "height-hold"
+    # the same trial through a simulated motion-capture take, written beside the recording and imported
+    mocap = r["mocap"]
+    assert (tmp_path / "hh-mocap.csv").exists() and (tmp_path / "markers-3d.toml").exists()
+    assert 0.05 < mocap["reference_height_rmse_mm"] < 2.0        # placement and jitter, not zero, not a wrong frame
+    assert abs(mocap["hold_mean_mm"] - true["hold_mean_mm"]) < 2 * mocap["reference_height_rmse_mm"] + 0.2
+    assert abs(mocap["time_offset_ms"]) <= 100.0 and mocap["time_to_target_s"] is not None
 
 
 def test_bad_protocol_arguments_are_rejected():

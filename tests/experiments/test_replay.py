@@ -62,3 +62,38 @@ def test_broken_quaternions_and_an_interrupted_run_are_named_not_hidden(tmp_path
     est = [e for r in broken if (e := obs.update(r)) is not None]
     whole = score(est, [r for r in broken if isinstance(r, GroundTruth)])
     assert summary["backbone_rmse_mm"] == round(whole.backbone_rmse_mm, 4)
+
+
+def test_replay_scores_against_a_motive_take_as_a_real_run_would_be(tmp_path):
+    """The recording's truth filmed by the simulated Motive, written as a CSV with its marker map: replay scores
+    the quaternion chain against the take within the reference's own floor of its score against the truth, and
+    a take started at the wrong time is named, not scored as if it fitted."""
+    from tdcr.experiments.recording import read_recording
+    from tdcr.experiments.reference import mocap_reference
+    from tdcr.plants.measurements import GroundTruth
+    from tdcr.plants.robot import RobotConfig
+
+    path = tmp_path / "curl.mcap"
+    simulate(scenario="3d-curl", seconds=6.0, seed=2, out=path, progress=False, plot=False)
+    truth = [r for r in read_recording(path).records if isinstance(r, GroundTruth)]
+    ref = mocap_reference(truth, RobotConfig(), planar=False, seed=4, folder=tmp_path, stem="take",
+                          from_s=truth[0].t_s + 1.0)
+    t_take0 = truth[0].t_s    # the take starts LEAD_S before from_s: at the first truth record
+
+    def replay(*extra):
+        proc = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "replay", str(path), "--observer",
+                               "quaternion", "--json", *extra], capture_output=True, text=True, check=True)
+        return json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr
+
+    own, _ = replay("--score-from-s", "1.0")
+    take, _ = replay("--score-from-s", "1.0", "--mocap", str(ref.csv_path), "--markers", str(ref.map_path),
+                     "--mocap-start-s", str(t_take0))
+    assert take["mocap"]["frames"] > 400 and take["mocap"]["rows_malformed"] == 0
+    assert abs(take["backbone_rmse_mm"] - own["backbone_rmse_mm"]) <= ref.floor.backbone_rmse_mm + 0.5
+    assert take["backbone_rmse_mm"] != own["backbone_rmse_mm"]
+    late, err = replay("--score-from-s", "1.0", "--mocap", str(ref.csv_path), "--markers", str(ref.map_path),
+                       "--mocap-start-s", str(t_take0 + 0.5))
+    assert any("time offset sits at the end" in w for w in late["warnings"])
+    alone = subprocess.run([sys.executable, "-m", "tdcr.experiments.cli", "replay", str(path), "--mocap",
+                            str(ref.csv_path)], capture_output=True, text=True)
+    assert alone.returncode == 2 and "marker map" in alone.stderr

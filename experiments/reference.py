@@ -1,0 +1,95 @@
+"""The simulated robot scored as a real user scores it: against a motion-capture reference.
+
+:func:`mocap_reference` films a simulated trial with the simulated Motive (``plants/sim/mocap.py``),
+writes the take as a Motive CSV with its marker map, and reads it back through the importer
+(``experiments/motive.py``) that scores a real robot's runs. The reference's own error against the
+simulator's exact truth is its floor (the paper: 2.0 mm without contact, 8.8 mm with, 1.4 mm in its best
+trial).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.experiments.metrics import DEFAULT_OFFSETS_S, Scores, score
+from tdcr.experiments.motive import Reconstruction, read_motive_csv, reconstruct, reference_estimates, write_motive_csv
+from tdcr.plants.measurements import GroundTruth
+from tdcr.plants.mocap import MarkerMap, robot_marker_map
+from tdcr.plants.robot import RobotConfig
+
+PAPER_FLOOR_MM = {"without_contact": 2.0, "with_contact": 8.8, "best_trial": 1.4}
+LEAD_S = 1.0   # the take starts this long before the scored part, so the scoring's time offset has truth on both sides
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A trial's motion-capture reference: the imported truth, how it was reconstructed, its files, its floor."""
+
+    truth: list[GroundTruth]
+    reconstruction: Reconstruction
+    csv_path: Path
+    map_path: Path
+    floor: Scores
+
+
+def trial_marker_map(config: RobotConfig, planar: bool) -> MarkerMap:
+    """The paper's markers: one per segment on planar trials, three on 3D trials."""
+    return robot_marker_map(config, 1 if planar else 3)
+
+
+def mocap_reference(truth: list[GroundTruth], config: RobotConfig, *, planar: bool, seed: int, folder: str | Path,
+                    stem: str, from_s: float = 0.0, obstacles=(), held_modules=()) -> Reference:
+    """Film ``truth`` from ``from_s`` - LEAD_S on, write ``folder/stem.csv`` and the map ``folder/markers-*.toml``,
+    import them, and score the reference (from ``from_s`` on) against ``truth``."""
+    from tdcr.plants.sim.mocap import simulate_take
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    filmed = [g for g in truth if g.t_s >= from_s - LEAD_S]
+    marker_map = trial_marker_map(config, planar)
+    map_path = marker_map.save(folder / f"markers-{'planar' if planar else '3d'}.toml")
+    take, _ = simulate_take(filmed, marker_map, seed=seed, obstacles=obstacles, held_modules=held_modules,
+                            disk_radius_m=config.disk_diameter_m / 2)
+    csv_path = write_motive_csv(folder / f"{stem}.csv", take)
+    # what a user does with the files
+    marker_map = MarkerMap.load(map_path)
+    read, _ = read_motive_csv(csv_path, marker_map.up_axis)
+    ref, rec = reconstruct(read, marker_map, config.pivot_spacing_m, start_s=filmed[0].t_s)
+    ref = [g for g in ref if g.t_s >= from_s]
+    scored = [g for g in truth if g.t_s >= from_s]
+    floor = score(reference_estimates(ref, config.pivot_spacing_m), scored)
+    return Reference(ref, rec, csv_path, map_path, floor)
+
+
+def where_seen(t_s: np.ndarray, reference: list[GroundTruth], *, max_gap_s: float = 0.035,
+               offsets_s: np.ndarray = DEFAULT_OFFSETS_S) -> np.ndarray:
+    """(T,) True where the reference has no gap (frames dropped: its tip was lost) within the scoring's offsets
+    of t_s: the paper's "evaluation restricted to measured positions"; scoring across a gap would compare
+    with a line drawn through it."""
+    t_ref = np.array([g.t_s for g in reference])
+    t = np.asarray(t_s, dtype=float)
+    lo, hi = t + float(np.min(offsets_s)), t + float(np.max(offsets_s))
+    ok = (lo >= t_ref[0]) & (hi <= t_ref[-1])
+    gaps = np.flatnonzero(np.diff(t_ref) > max_gap_s)
+    for k in gaps:   # a gap (t_ref[k], t_ref[k + 1]) overlapping [lo, hi]
+        ok &= ~((lo < t_ref[k + 1]) & (hi > t_ref[k]))
+    return ok
+
+
+def seen_estimates(estimates: list, reference: list[GroundTruth]) -> list:
+    """The estimates at which the reference saw the robot (:func:`where_seen`)."""
+    if not estimates:
+        return []
+    keep = where_seen(np.array([e.t_s for e in estimates]), reference)
+    return [e for e, k in zip(estimates, keep) if k]
+
+
+def seen_fixes(fixes: list, reference: list[GroundTruth]) -> list:
+    """The magnetic fixes (t_s, joint, u_m) at which the reference saw the robot."""
+    if not fixes:
+        return []
+    keep = where_seen(np.array([f[0] for f in fixes]), reference)
+    return [f for f, k in zip(fixes, keep) if k]
