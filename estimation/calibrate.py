@@ -153,7 +153,7 @@ class WindowFit:
     alignment: np.ndarray            # (n_boards, 3, 3)
     heading_origins_rad: np.ndarray  # (n_boards,)
     q0_xyzw: np.ndarray              # (n_boards, 4)
-    headings: str                    # "shared" or "apart"
+    headings: str                    # "shared", "apart" (fitted) or "earth" (read off the Earth field)
     fits: list                       # per board an AlignmentFit (None for the base)
     capture: CaptureCheck
     sigma_m_rad: float
@@ -219,16 +219,20 @@ def noise_densities(model, observer, pulse_times: list[np.ndarray]) -> tuple[flo
 
 
 def calibrate_window(records, model, iron_W: np.ndarray, n_boards: int, pivot_spacing_m: float, *,
-                     headings: str = "auto", capture_s: float = 0.5, strict: bool = True) -> WindowFit:
+                     headings: str = "auto", capture_s: float = 0.5, strict: bool = True,
+                     hard_iron_T: np.ndarray | None = None) -> WindowFit:
     """A_i, the heading origins, q^0 and the noise densities from an initialization-window recording's records.
 
     The whole recording is the window: q^0 from its first ``capture_s`` (checked still and straight),
     then every coil pulse. ``strict``: refuse (CalibrationRefused) a window that moved during the
     capture, has too few pulses on a joint, or fits an alignment too poorly; otherwise those are warnings.
+    ``hard_iron_T`` (n_boards, 3), with ``iron_W``: the magnetometers' iron, for the heading origins read off
+    the Earth field (headings "earth", or "auto" where the origins are apart).
     """
     from tdcr.estimation.fused import P0_RAD2, FusedObserver
 
-    obs = FusedObserver(n_boards, pivot_spacing_m, model, iron=iron_W, init_s=np.inf, headings=headings)
+    obs = FusedObserver(n_boards, pivot_spacing_m, model, iron=iron_W, init_s=np.inf, headings=headings,
+                        hard_iron_T=hard_iron_T)
     capture: list[AttitudeFrame] = []
     t_first = None
     for r in records:

@@ -37,6 +37,7 @@ from tdcr.estimation.eskf import SegmentFilterBank
 from tdcr.estimation.estimate import Estimate, Health
 from tdcr.estimation.joint_model import JointModel
 from tdcr.estimation.quaternion import QuaternionObserver
+from tdcr.estimation.earth_heading import EarthHeadings
 from tdcr.plants.measurements import AttitudeFrame, Record, SpoolState
 
 #: defaults: sigma_m about the joint model's magnetic error on the robot (a few degrees);
@@ -44,6 +45,9 @@ from tdcr.plants.measurements import AttitudeFrame, Record, SpoolState
 SIGMA_M_RAD = np.radians(4.0)
 SIGMA_B_RAD_PER_SQRT_S = 2e-3
 STALE_AFTER_S = 10.0
+#: the window's heading origins: one shared (the paper), one per board fitted with its drift ("fit"), one per
+#: board read off the Earth field ("earth"), or whichever explains the window best ("auto")
+HEADINGS = ("auto", "shared", "fit", "earth")
 #: headings="auto": per-board origins are chosen when they lower the Bayesian information criterion of the
 #: window's fit, n ln(RSS_shared / RSS_apart) > k ln n (n pulses, k the origins added), and by at least this
 #: share of the RMS angle (a fit that gains less is noise, however many pulses)
@@ -61,6 +65,29 @@ P0_RAD2 = np.radians(0.5) ** 2
 GATE_CAP_MARGIN_RAD = np.radians(3.0)
 GATE_CHI2 = 13.8
 GATE_RELEASE = 3
+
+
+def _bic(fits: list, common: list[int]) -> float:
+    """The Bayesian information criterion of a chain's window fits over the joints ``common`` to every candidate."""
+    n = sum(fits[i].pulses for i in common)
+    k = sum(len(fits[i].param_std_rad) for i in common)
+    rss = sum(fits[i].rms_rad**2 * fits[i].pulses for i in common)
+    return float(n * np.log(max(rss, 1e-300) / max(n, 1)) + k * np.log(max(n, 2)))
+
+
+def choose_headings(candidates: dict[str, list]) -> str:
+    """headings="auto": "shared" unless one origin per board is clearly better (:func:`prefers_apart`); then, when
+    the Earth field gave each board's origin ("earth"), those if they explain the pulses at least as well by the
+    information criterion as the fitted ones (they cost no parameter: the fit keeps A_i's three, where the
+    fitted origins add two per joint and trade against A_i's turn about the joint's axis)."""
+    if not prefers_apart(candidates["shared"], candidates["apart"]):
+        return "shared"
+    earth = candidates.get("earth")
+    if earth is not None:
+        common = [i for i in range(len(earth)) if all(c[i] is not None for c in candidates.values())]
+        if common and _bic(earth, common) <= _bic(candidates["apart"], common):
+            return "earth"
+    return "apart"
 
 
 def prefers_apart(shared: list, apart: list) -> bool:
@@ -97,8 +124,11 @@ class FusedObserver:
     compression : a LinkCompression (estimation/compression.py) to shorten the links by the tendons'
         tension read from the servos' current; None keeps the paper's fixed length L
     headings : "shared" (one origin for all boards, the paper), "fit" (one per board, estimated in the
-        window) or "auto" (both fitted; per board only if one shared origin explains the window's
-        pulses clearly worse; ``headings_found`` says which)
+        window with its drift), "earth" (one per board, read off the Earth field by each board's
+        magnetometer, ``estimation/earth_heading.py``) or "auto" (all fitted: per board only if one shared
+        origin explains the window's pulses clearly worse, from the Earth field when it explains them at
+        least as well as the best; :func:`choose_headings`; ``headings_found`` says which)
+    hard_iron_T : per-board hard-iron offsets (n_boards, 3), with ``iron``, for the Earth field's headings
     on_fix : called with (t_s, joint 0..N-1, u_m (3,)) for every magnetic fix applied; ``fixes`` keeps
         only the latest FIX_HISTORY of them and ``fix_count`` counts them all
     gate : refuse fixes past the joint model's training cap (``training_cap_rad`` in its metadata) and fixes
@@ -112,11 +142,12 @@ class FusedObserver:
                  parent: str = "quaternion", init_s: float = 45.0, sigma_b: float = SIGMA_B_RAD_PER_SQRT_S,
                  sigma_m: float = SIGMA_M_RAD, alignment: np.ndarray | None = None, headings: str = "auto",
                  update: str = "tangent", compression=None, on_fix=None, q0_xyzw: np.ndarray | None = None,
-                 heading_origins_rad: np.ndarray | None = None, p0_rad2: float = P0_RAD2, gate: bool = True) -> None:
+                 heading_origins_rad: np.ndarray | None = None, p0_rad2: float = P0_RAD2, gate: bool = True,
+                 hard_iron_T: np.ndarray | None = None) -> None:
         if parent not in ("fused", "quaternion"):
             raise ValueError(f"fused observer: expected parent 'fused' or 'quaternion', got {parent!r}")
-        if headings not in ("auto", "fit", "shared"):
-            raise ValueError(f"fused observer: expected headings 'auto', 'fit' or 'shared', got {headings!r}")
+        if headings not in HEADINGS:
+            raise ValueError(f"fused observer: expected headings one of {', '.join(map(repr, HEADINGS))}, got {headings!r}")
         self.name = "fused"
         self.n_boards = n_boards
         self.L = pivot_spacing_m
@@ -124,6 +155,7 @@ class FusedObserver:
         self.iron = np.tile(np.eye(3), (n_boards, 1, 1)) if iron is None else np.asarray(iron, dtype=float)
         if self.iron.shape != (n_boards, 3, 3):
             raise ValueError(f"fused observer: expected iron corrections of shape {(n_boards, 3, 3)}, got {self.iron.shape}")
+        self.hard_iron_T = None if hard_iron_T is None else np.asarray(hard_iron_T, dtype=float)
         self.parent = parent
         self.headings = headings
         self.update_mode = update
@@ -161,7 +193,7 @@ class FusedObserver:
         from tdcr.estimation.compression import LinkCompression
 
         calibration.check_robot(n_boards)
-        opts = {"iron": calibration.iron_W, "alignment": calibration.alignment}
+        opts = {"iron": calibration.iron_W, "hard_iron_T": calibration.hard_iron_T, "alignment": calibration.alignment}
         if spool is not None and calibration.axial_stiffness_N_per_m is not None:
             opts["compression"] = LinkCompression(calibration.axial_stiffness_N_per_m, spool.radius_m,
                                                   spool.torque_constant_Nm_per_A)
@@ -200,6 +232,7 @@ class FusedObserver:
         self._fix_t = np.full(n, -np.inf)
         self._current_A: np.ndarray | None = None
         self._travel = np.zeros(self.n_boards)        # each board's accumulated angular travel (rad), from its quaternions
+        self.earth = EarthHeadings(self.n_boards, self.iron, self.hard_iron_T)   # the origins from the Earth field
         self._q_prev: np.ndarray | None = None
         self.heading_drift_per_rad = np.zeros(self.n_boards)
         #: the latest magnetic fixes applied: (t_s, joint 0..N-1, u_m (3,)) in the observer's world
@@ -264,14 +297,22 @@ class FusedObserver:
 
     def _fit_alignments(self) -> None:
         """The window's calibration, joint by joint from the base (see the module docstring)."""
+        earth_ok = bool(np.all(self.earth.usable()))
         if self.headings == "auto":
-            shared = self._fit_chain(fit_heading=False)
-            apart = self._fit_chain(fit_heading=True)
-            chosen = apart if prefers_apart(shared[3], apart[3]) else shared
-            self.headings_found = "shared" if chosen is shared else "apart"
+            fits = {"shared": self._fit_chain("shared"), "apart": self._fit_chain("apart")}
+            if earth_ok:
+                fits["earth"] = self._fit_chain("earth")
+            self.headings_found = choose_headings({k: v[3] for k, v in fits.items()})
+            chosen = fits[self.headings_found]
         else:
-            chosen = self._fit_chain(fit_heading=self.headings != "shared")
-            self.headings_found = "shared" if self.headings == "shared" else "apart"
+            mode = {"fit": "apart"}.get(self.headings, self.headings)
+            if mode == "earth" and not earth_ok:
+                bad = np.flatnonzero(~self.earth.usable())
+                raise ValueError(f"fused observer: expected every board's magnetometer to read one Earth field for "
+                                 f"headings='earth', got disturbed or missing readings on board(s) "
+                                 f"{', '.join(map(str, bad))} (scatter {np.round(np.degrees(self.earth.scatter_rad()), 1).tolist()} deg)")
+            chosen = self._fit_chain(mode)
+            self.headings_found = mode
         self.align, self.heading, self.alignment_rms_rad, self.alignment_fits = chosen
         self.heading_drift_per_rad = np.array([0.0 if f is None else f.heading_drift_share for f in chosen[3]])
         self.window_pairs = self._pairs
@@ -288,10 +329,13 @@ class FusedObserver:
         if not self._aligned:
             self._fit_alignments()
 
-    def _fit_chain(self, fit_heading: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[AlignmentFit | None]]:
+    def _fit_chain(self, mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[AlignmentFit | None]]:
         """A_i, psi_i at the window's end, the fit's RMS angle of every board and each joint's fit, from the window's
-        pulses. With per-board origins each board's heading also drifts with its travel (d_i per rad, fitted from
-        the base down: joint i sees psi_i - psi_{i-1} = dpsi_i + d_i T_i - d_{i-1} T_{i-1})."""
+        pulses. ``mode``: "shared" (one origin), "apart" (one per board, fitted: each board's heading also drifts
+        with its travel, d_i per rad, fitted from the base down: joint i sees psi_i - psi_{i-1} = dpsi_i + d_i T_i
+        - d_{i-1} T_{i-1}) or "earth" (one per board, read off the Earth field at each pulse:
+        ``estimation/earth_heading.py``; A_i alone is fitted)."""
+        fit_heading = mode == "apart"
         align, heading0, rms = self.align.copy(), np.zeros(self.n_boards), np.full(self.n_boards, np.nan)
         drift = np.zeros(self.n_boards)
         fits: list[AlignmentFit | None] = [None] * self.n_boards
@@ -302,9 +346,18 @@ class FusedObserver:
                 continue
             dB, R_par, u_q = (np.array([p[k] for p in pairs]) for k in range(3))
             saved = None if self.saved_alignment is None else self.saved_alignment[i]
+            earth = None
+            if mode == "earth":  # psi_i - psi_{i-1} at each pulse, from the Earth field
+                E = self.earth.offsets_at(np.array([p[3] for p in pairs]))
+                earth = np.angle(np.exp(1j * (E[:, i] - E[:, i - 1])))
             if saved is not None and not fit_heading:  # nothing to fit: how well the saved A explains the window
-                align[i], dpsi, rms[i] = saved, 0.0, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i])
+                dpsi = 0.0 if earth is None else earth
+                align[i], rms[i] = saved, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i], dpsi_rad=dpsi)
                 fits[i] = AlignmentFit(saved, 0.0, rms[i], np.zeros(0), len(dB))
+                dpsi = 0.0
+            elif earth is not None:
+                fits[i] = fit_alignment_report(self.model, dB, R_par, u_q, W=self.iron[i], known_dpsi_rad=earth)
+                align[i], dpsi, rms[i] = fits[i].A, 0.0, fits[i].rms_rad
             else:
                 travel = np.array([p[4] for p in pairs]) if fit_heading else None
                 known = -drift[i - 1] * np.array([p[5] for p in pairs]) if fit_heading else None
@@ -313,6 +366,8 @@ class FusedObserver:
                 align[i], dpsi, rms[i] = fits[i].A, fits[i].dpsi_rad, fits[i].rms_rad
                 drift[i] = fits[i].heading_drift_share
             heading0[i] = heading0[i - 1] + dpsi
+        if mode == "earth":  # read where the window ended
+            return align, self.earth.offsets_rad(), rms, fits
         # the origins where the window ended (each drifted with its board's travel since the window began)
         return align, heading0 + drift * self._travel, rms, fits
 
@@ -331,6 +386,8 @@ class FusedObserver:
             return None
         chain = self.chain.update(record)
         q = self.chain.last_quaternions
+        if not self._aligned:
+            self.earth.update(record.t_s, record.quat_xyzw, record.mag_S)
         if q is not None:
             if self._q_prev is not None and not self._aligned:
                 self._travel += (Rotation.from_quat(self._q_prev).inv() * Rotation.from_quat(q)).magnitude()

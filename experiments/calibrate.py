@@ -88,7 +88,7 @@ def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | Joint
     iron_fits = fit_iron_session(iron_records, config.n_boards, field_T)
     W = np.array([f.iron.W for f in iron_fits])
     win = calibrate_window(window_records, model, W, config.n_boards, config.pivot_spacing_m, headings=headings,
-                           strict=strict)
+                           strict=strict, hard_iron_T=np.array([f.iron.hard_iron_T for f in iron_fits]))
     quality = {"iron": [f.as_dict() for f in iron_fits], "window": win.quality(), "capture": win.capture.as_dict(),
                "headings": win.headings}
     stiffness = None

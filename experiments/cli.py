@@ -241,8 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--score-from-s", type=arg_seconds(allow_zero=True),
                    help="score from this long after the first frame (default: the window's end for fused and "
                         "magnetic, else the start)")
-    r.add_argument("--headings", default="auto", choices=("auto", "shared", "fit"),
-                   help="the window's heading origins (fused, magnetic): one shared, one per board, or whichever "
+    r.add_argument("--headings", default="auto", choices=("auto", "shared", "fit", "earth"),
+                   help="the window's heading origins (fused, magnetic): one shared, one per board (fitted, or read "
+                        "off the Earth field), or whichever "
                         "explains the window; --window-s 0 --headings shared with a calibration is the env's observer")
     r.add_argument("--same-power-up", action="store_true",
                    help="the recording was made in the power-up of --calibration's window: use its q^0 and "
@@ -298,8 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--joint-model", required=True, type=arg_input_file("a joint model artifact (.npz)"))
     c.add_argument("--out", type=arg_output_file(), default="calibration.npz", help="the calibration (.npz)")
     c.add_argument("--robot", type=robot, help="RobotConfig TOML file (default: the window recording's)")
-    c.add_argument("--headings", default="auto", choices=("auto", "shared", "fit"),
-                   help="the boards' heading origins: one for all, one per board, or whichever explains the window")
+    c.add_argument("--headings", default="auto", choices=("auto", "shared", "fit", "earth"),
+                   help="the boards' heading origins: one for all, one per board (fitted with their drift, or read "
+                        "off the Earth field by each board's magnetometer), or whichever explains the window")
     c.add_argument("--field-uT", type=arg_real(1.0, 200.0, unit="uT"), help="the site's Earth field (default: the robot's)")
     c.add_argument("--lenient", action="store_true", help="warn instead of refusing a poor window")
     c.add_argument("--json", action="store_true")

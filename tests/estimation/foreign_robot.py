@@ -153,4 +153,5 @@ class ForeignRobot:
                 m[boards == pulse_coil + 1] += self._coil_field_S(pulse_coil, state)
                 out.append(MagRound(t, pulse_coil, boards, m))
             t = round(t + dt, 9)
+        self.final_psi = psi.copy()   # each board's heading origin where the stream ended
         return out

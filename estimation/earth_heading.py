@@ -1,0 +1,107 @@
+"""Each board's heading origin read off the Earth field (docs/calibration.md, "Heading origins").
+
+A Game Rotation Vector has no magnetometer in it: board i reports q_i = Rz(psi_i) R_WS,i with an origin
+psi_i of its own, which drifts with the board's travel. The board's magnetometer, between coil pulses,
+reads the Earth field in S: m_i = R_WS,i^T B_W. Rotated by the reported attitude,
+
+    R(q_i) W_i (m_i - h_i) = Rz(psi_i) B_W,
+
+so the horizontal part points at psi_i + az(B_W). The site's azimuth az(B_W) is the same for every
+board, so psi_i - psi_0 is measured, frame by frame, with no model of the joint and no bending: it
+separates the origins from the receivers' turn about their axes, which the coil pulses alone cannot
+where a parent hangs near vertical. It needs the iron correction (W_i, h_i) and a field undisturbed
+near the boards; :meth:`EarthHeadings.usable` says where the readings agree with one Earth field.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+#: the span (s) over which a board's heading phasor is averaged: its ~1-2 deg per-frame noise falls to a fraction
+SMOOTHING_S = 2.0
+#: a board's readings agree with one Earth field: its horizontal magnitude within this share of the boards'
+#: median, and its heading's scatter about the smoothed one below MAX_SCATTER_RAD
+MAX_MAGNITUDE_SHARE = 0.25
+MAX_SCATTER_RAD = np.radians(6.0)
+
+
+def horizontal_azimuth_rad(q_xyzw: np.ndarray, m_S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Azimuth (rad) and magnitude (T) of the horizontal part of R(q) m for each board ((n, 4), (n, 3))."""
+    h = Rotation.from_quat(q_xyzw).apply(m_S)
+    return np.arctan2(h[:, 1], h[:, 0]), np.hypot(h[:, 0], h[:, 1])
+
+
+class EarthHeadings:
+    """Each board's psi_i - psi_0 from the Earth field over a window, with its quality.
+
+    Every frame's azimuths are kept (a window is a minute: ~1000 frames); :meth:`offsets_at` averages the
+    boards' heading phasors over SMOOTHING_S centred on each time asked for, so a heading that drifts with
+    its board's travel is read without lag.
+
+    Parameters
+    ----------
+    n_boards : boards, 0 the base
+    iron_W : (n_boards, 3, 3) soft-iron corrections; hard_iron_T : (n_boards, 3) offsets (zero if None)
+    """
+
+    def __init__(self, n_boards: int, iron_W: np.ndarray, hard_iron_T: np.ndarray | None = None) -> None:
+        self.n = n_boards
+        self.W = np.asarray(iron_W, dtype=float)
+        self.h = np.zeros((n_boards, 3)) if hard_iron_T is None else np.asarray(hard_iron_T, dtype=float)
+        if self.h.shape != (n_boards, 3):
+            raise ValueError(f"earth headings: expected hard-iron offsets of shape {(n_boards, 3)}, got {self.h.shape}")
+        self._t: list[float] = []
+        self._z: list[np.ndarray] = []            # exp(i (psi_b - psi_0)) per frame, (n_boards,)
+        self._magnitudes: list[np.ndarray] = []
+
+    @property
+    def frames(self) -> int:
+        return len(self._t)
+
+    def update(self, t_s: float, q_xyzw: np.ndarray, mag_S: np.ndarray) -> None:
+        """One attitude frame's quaternions and magnetometer readings (coil off)."""
+        m = np.einsum("nij,nj->ni", self.W, np.asarray(mag_S, dtype=float) - self.h)
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(q_xyzw))):
+            return
+        az, mag = horizontal_azimuth_rad(np.asarray(q_xyzw, dtype=float), m)
+        self._t.append(float(t_s))
+        self._z.append(np.exp(1j * (az - az[0])))
+        self._magnitudes.append(mag)
+
+    def offsets_at(self, t_s) -> np.ndarray:
+        """(len(t_s), n_boards) psi_b - psi_0 at each time (rad, wrapped): the mean phasor of the frames within
+        SMOOTHING_S / 2 of it (the nearest frame where none is)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if not self._t:
+            return np.full((len(t), self.n), np.nan)
+        tt, Z = np.array(self._t), np.array(self._z)
+        c = np.vstack([np.zeros(self.n, dtype=complex), np.cumsum(Z, axis=0)])
+        lo = np.searchsorted(tt, t - SMOOTHING_S / 2, side="left")
+        hi = np.searchsorted(tt, t + SMOOTHING_S / 2, side="right")
+        near = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
+        empty = hi <= lo
+        lo, hi = np.where(empty, near, lo), np.where(empty, near + 1, hi)
+        return np.angle(c[hi] - c[lo])
+
+    def offsets_rad(self) -> np.ndarray:
+        """(n_boards,) psi_i - psi_0 at the last frame: the mean phasor of the last SMOOTHING_S (NaN before any
+        frame)."""
+        if not self._t:
+            return np.full(self.n, np.nan)
+        return self.offsets_at([self._t[-1] - SMOOTHING_S / 2])[0]
+
+    def scatter_rad(self) -> np.ndarray:
+        """(n_boards,) RMS of each frame's heading about the smoothed one (its noise and its disturbances)."""
+        if len(self._t) < 2:
+            return np.full(self.n, np.inf)
+        smooth = self.offsets_at(np.array(self._t))
+        return np.sqrt(np.mean(np.angle(np.array(self._z) * np.exp(-1j * smooth)) ** 2, axis=0))
+
+    def usable(self) -> np.ndarray:
+        """(n_boards,) whether each board's readings agree with one undisturbed Earth field (see the constants)."""
+        if self.frames < 10:
+            return np.zeros(self.n, dtype=bool)
+        mag = np.median(np.array(self._magnitudes), axis=0)
+        share = np.abs(mag / np.median(mag) - 1.0)
+        return (share < MAX_MAGNITUDE_SHARE) & (self.scatter_rad() < MAX_SCATTER_RAD) & (mag > 0)

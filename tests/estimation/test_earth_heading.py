@@ -1,0 +1,84 @@
+"""Heading origins read off the Earth field (estimation/earth_heading.py): R(q_i) W_i (m_i - h_i) = Rz(psi_i) B_W.
+
+Synthetic boards turned through random attitudes in a dipped Earth field, each with its own Game Rotation
+Vector origin (drifting linearly), its own soft and hard iron: the offsets psi_i - psi_0 come back exactly,
+without lag on the drift; uncorrected iron or a field that turns with the board is caught as not usable.
+"""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tdcr.estimation.earth_heading import EarthHeadings
+
+B_W = 50e-6 * np.array([np.cos(np.radians(64.0)), 0.0, -np.sin(np.radians(64.0))])   # a 64 deg dip
+
+
+def boards(n=4, seconds=20.0, rate_hz=16.0, drift_deg_s=(0.0, 0.5, -0.3, 1.0), seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, 1.0 / rate_hz)
+    psi0 = rng.uniform(-np.pi, np.pi, n)
+    drift = np.radians(np.asarray(drift_deg_s[:n]))
+    W = np.array([np.eye(3) + 0.1 * rng.standard_normal((3, 3)) for _ in range(n)])
+    h = 20e-6 * rng.standard_normal((n, 3))
+    # slow random attitudes: tilts up to ~40 deg and turns about the vertical
+    axes = rng.standard_normal((n, 3))
+    frames = []
+    for tk in t:
+        R_WS = Rotation.from_rotvec(0.6 * np.sin(0.3 * tk + axes) * np.array([1.0, 1.0, 2.5]))
+        psi = psi0 + drift * tk
+        q = (Rotation.from_rotvec(psi[:, None] * np.array([0.0, 0.0, 1.0])) * R_WS).as_quat()
+        m_true = R_WS.inv().apply(B_W)
+        m_raw = np.einsum("nij,nj->ni", np.linalg.inv(W), m_true) + h
+        frames.append((tk, q, m_raw, psi - psi[0], R_WS))
+    return frames, W, h
+
+
+def wrap_deg(a):
+    return np.degrees(np.angle(np.exp(1j * np.asarray(a))))
+
+
+def test_the_offsets_come_back_exactly_and_follow_a_drift_without_lag():
+    frames, W, h = boards()
+    eh = EarthHeadings(4, W, h)
+    for tk, q, m, _, _ in frames:
+        eh.update(tk, q, m)
+    assert np.all(eh.usable())
+    ts = np.array([f[0] for f in frames[20:-20:7]])
+    want = np.array([f[3] for f in frames[20:-20:7]])
+    # the centred mean of a linearly drifting phasor is its middle value (to second order)
+    assert np.max(np.abs(wrap_deg(eh.offsets_at(ts) - want))) < 0.01
+    assert np.max(np.abs(wrap_deg(eh.offsets_rad() - frames[-1][3]))) < 1.1   # 1 s back on a 1 deg/s drift
+    assert np.max(np.abs(wrap_deg(eh.offsets_rad() - frames[-17][3]))) < 0.01
+
+
+def test_uncorrected_iron_misreads_the_offsets():
+    frames, W, h = boards()
+    eh = EarthHeadings(4, np.tile(np.eye(3), (4, 1, 1)))             # no iron correction
+    for tk, q, m, _, _ in frames:
+        eh.update(tk, q, m)
+    ts = np.array([f[0] for f in frames[20:-20:7]])
+    want = np.array([f[3] for f in frames[20:-20:7]])
+    assert np.max(np.abs(wrap_deg(eh.offsets_at(ts) - want))) > 5.0
+    assert not np.all(eh.usable())                                  # and says so: its headings scatter
+
+
+def test_a_field_that_turns_with_the_board_is_not_usable():
+    frames, W, h = boards()
+    eh = EarthHeadings(4, W, h)
+    for tk, q, m, _, R_WS in frames:
+        m = m.copy()
+        m[2] += np.linalg.inv(W[2]) @ np.array([15e-6, 0.0, 0.0])    # a magnet on board 2, 15 uT in its frame
+        eh.update(tk, q, m)
+    usable = eh.usable()
+    assert not usable[2] and usable[0] and usable[1] and usable[3]
+
+
+def test_bad_readings_are_skipped_and_shapes_checked():
+    frames, W, h = boards(seconds=2.0)
+    eh = EarthHeadings(4, W, h)
+    tk, q, m, _, _ = frames[0]
+    eh.update(tk, q, np.full((4, 3), np.nan))
+    assert eh.frames == 0 and np.all(np.isnan(eh.offsets_rad())) and not np.any(eh.usable())
+    with pytest.raises(ValueError, match="hard-iron offsets of shape"):
+        EarthHeadings(4, W, np.zeros((3, 3)))
