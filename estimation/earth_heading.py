@@ -15,6 +15,8 @@ near the boards; :meth:`EarthHeadings.usable` says where the readings agree with
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -48,12 +50,14 @@ class EarthHeadings:
     def __init__(self, n_boards: int, iron_W: np.ndarray, hard_iron_T: np.ndarray | None = None) -> None:
         self.n = n_boards
         self.W = np.asarray(iron_W, dtype=float)
+        if self.W.shape != (n_boards, 3, 3):
+            raise ValueError(f"earth headings: expected iron corrections of shape {(n_boards, 3, 3)}, got {self.W.shape}")
         self.h = np.zeros((n_boards, 3)) if hard_iron_T is None else np.asarray(hard_iron_T, dtype=float)
         if self.h.shape != (n_boards, 3):
             raise ValueError(f"earth headings: expected hard-iron offsets of shape {(n_boards, 3)}, got {self.h.shape}")
         self._t: list[float] = []
-        self._z: list[np.ndarray] = []            # exp(i (psi_b - psi_0)) per frame, (n_boards,)
-        self._magnitudes: list[np.ndarray] = []
+        self._z: list[np.ndarray] = []            # exp(i (psi_b + az(B_W))) per frame, (n_boards,); 0 where unread
+        self._magnitudes: list[np.ndarray] = []   # NaN where unread
 
     @property
     def frames(self) -> int:
@@ -62,16 +66,19 @@ class EarthHeadings:
     def update(self, t_s: float, q_xyzw: np.ndarray, mag_S: np.ndarray) -> None:
         """One attitude frame's quaternions and magnetometer readings (coil off)."""
         m = np.einsum("nij,nj->ni", self.W, np.asarray(mag_S, dtype=float) - self.h)
-        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(q_xyzw))):
+        q = np.asarray(q_xyzw, dtype=float)
+        read = np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(q), axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
+        if not np.any(read):
             return
-        az, mag = horizontal_azimuth_rad(np.asarray(q_xyzw, dtype=float), m)
+        az, mag = np.zeros(self.n), np.full(self.n, np.nan)
+        az[read], mag[read] = horizontal_azimuth_rad(q[read], m[read])   # a board unread this frame weighs nothing
         self._t.append(float(t_s))
-        self._z.append(np.exp(1j * (az - az[0])))
+        self._z.append(np.where(read & (mag > 0), np.exp(1j * az), 0.0))
         self._magnitudes.append(mag)
 
-    def offsets_at(self, t_s) -> np.ndarray:
-        """(len(t_s), n_boards) psi_b - psi_0 at each time (rad, wrapped): the mean phasor of the frames within
-        SMOOTHING_S / 2 of it (the nearest frame where none is)."""
+    def headings_at(self, t_s) -> np.ndarray:
+        """(len(t_s), n_boards) each board's psi_b + az(B_W) at each time (rad): the mean phasor of its frames within
+        SMOOTHING_S / 2 of it (the nearest frame where none is; NaN where the board read nothing there)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if not self._t:
             return np.full((len(t), self.n), np.nan)
@@ -82,26 +89,42 @@ class EarthHeadings:
         near = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
         empty = hi <= lo
         lo, hi = np.where(empty, near, lo), np.where(empty, near + 1, hi)
-        return np.angle(c[hi] - c[lo])
+        mean = c[hi] - c[lo]
+        return np.where(np.abs(mean) > 0, np.angle(mean), np.nan)
+
+    def offsets_at(self, t_s) -> np.ndarray:
+        """(len(t_s), n_boards) psi_b - psi_0 at each time (rad, wrapped; :meth:`headings_at`)."""
+        h = self.headings_at(t_s)
+        return np.angle(np.exp(1j * (h - h[:, :1])))
 
     def offsets_rad(self) -> np.ndarray:
-        """(n_boards,) psi_i - psi_0 at the last frame: the mean phasor of the last SMOOTHING_S (NaN before any
-        frame)."""
+        """(n_boards,) psi_i - psi_0 over the last SMOOTHING_S (their mean phasors: the value SMOOTHING_S / 2 before
+        the last frame; NaN before any frame)."""
         if not self._t:
             return np.full(self.n, np.nan)
         return self.offsets_at([self._t[-1] - SMOOTHING_S / 2])[0]
 
     def scatter_rad(self) -> np.ndarray:
-        """(n_boards,) RMS of each frame's heading about the smoothed one (its noise and its disturbances)."""
+        """(n_boards,) RMS of each board's own heading about its smoothed one (its noise and its disturbances;
+        inf for a board read in fewer than 2 frames)."""
         if len(self._t) < 2:
             return np.full(self.n, np.inf)
-        smooth = self.offsets_at(np.array(self._t))
-        return np.sqrt(np.mean(np.angle(np.array(self._z) * np.exp(-1j * smooth)) ** 2, axis=0))
+        Z = np.array(self._z)
+        smooth = self.headings_at(np.array(self._t))
+        read = (np.abs(Z) > 0) & np.isfinite(smooth)
+        dev = np.where(read, np.angle(Z * np.exp(-1j * np.nan_to_num(smooth))), 0.0)
+        n = read.sum(axis=0)
+        return np.where(n >= 2, np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n, 1)), np.inf)
 
     def usable(self) -> np.ndarray:
         """(n_boards,) whether each board's readings agree with one undisturbed Earth field (see the constants)."""
         if self.frames < 10:
             return np.zeros(self.n, dtype=bool)
-        mag = np.median(np.array(self._magnitudes), axis=0)
-        share = np.abs(mag / np.median(mag) - 1.0)
-        return (share < MAX_MAGNITUDE_SHARE) & (self.scatter_rad() < MAX_SCATTER_RAD) & (mag > 0)
+        M = np.array(self._magnitudes)
+        read = np.sum(np.isfinite(M), axis=0)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):    # a board never read: its median is NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mag = np.nanmedian(M, axis=0)
+            share = np.abs(mag / np.nanmedian(mag) - 1.0)
+        ok = (read >= 10) & np.isfinite(share) & (share < MAX_MAGNITUDE_SHARE) & (self.scatter_rad() < MAX_SCATTER_RAD)
+        return ok & (mag > 0)

@@ -347,9 +347,14 @@ class FusedObserver:
             dB, R_par, u_q = (np.array([p[k] for p in pairs]) for k in range(3))
             saved = None if self.saved_alignment is None else self.saved_alignment[i]
             earth = None
-            if mode == "earth":  # psi_i - psi_{i-1} at each pulse, from the Earth field
+            if mode == "earth":  # psi_i - psi_{i-1} at each pulse, from the Earth field (pulses it did not see: out)
                 E = self.earth.offsets_at(np.array([p[3] for p in pairs]))
                 earth = np.angle(np.exp(1j * (E[:, i] - E[:, i - 1])))
+                seen = np.isfinite(earth)
+                if np.sum(seen) < 3:
+                    heading0[i] = heading0[i - 1]
+                    continue
+                dB, R_par, u_q, earth = dB[seen], R_par[seen], u_q[seen], earth[seen]
             if saved is not None and not fit_heading:  # nothing to fit: how well the saved A explains the window
                 dpsi = 0.0 if earth is None else earth
                 align[i], rms[i] = saved, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i], dpsi_rad=dpsi)

@@ -33,7 +33,7 @@ def make_observer(name: str, config: RobotConfig, *, joint_model=None, iron=None
     is then not refitted, the heading origins are fitted in the window);
     ``init_s`` their initialization window; ``same_power_up``: the calibration's q^0 and heading
     origins hold (the trial was recorded in the calibration window's power-up): no window. ``headings``:
-    the window's heading origins ("auto", "shared", "fit"); ``compression``: shorten the links by the tendons'
+    the window's heading origins ("auto", "shared", "fit", "earth"); ``compression``: shorten the links by the tendons'
     tension when the calibration measured the joints' axial stiffness (as the env does).
     """
     if same_power_up and name not in ("fused", "magnetic"):

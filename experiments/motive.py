@@ -38,7 +38,13 @@ from tdcr.plants.mocap import MarkerMap, MarkerTake, up_to_world
 
 LENGTH_UNITS_M = {"meters": 1.0, "centimeters": 0.01, "millimeters": 0.001}
 FORMAT_VERSION = "1.23"
-FILL_ITERATIONS = 30   # the rebuilt pivots and the poses above them, solved in turn until they agree (1e-7 m)
+FILL_ITERATIONS = 300  # the rebuilt pivots and the poses above them, solved in turn until they agree (1e-7 m)
+#: a frame is kept only if every link has its length L to within this (markers placed by hand err by ~1 mm
+#: each, a joint compresses by < 1 mm under load): a pose solved wrongly breaks a link by centimetres
+MAX_LINK_ERROR_M = 0.006
+#: the base markers must fit the map's base layout to within this RMS, and stand level to within this tilt
+MAX_BASE_RMS_MM = 5.0
+MAX_BASE_TILT_DEG = 20.0
 
 
 # --- the CSV ------------------------------------------------------------------------------------------------
@@ -73,6 +79,7 @@ class CsvReport:
     skipped_columns: dict = field(default_factory=dict)
     rows_malformed: int = 0
     first_malformed_row: int | None = None
+    incomplete_markers: list = field(default_factory=list)   # markers without all of X, Y and Z (not read)
 
 
 def read_motive_csv(path: str | Path, up_axis: str = "y") -> tuple[MarkerTake, CsvReport]:
@@ -84,7 +91,10 @@ def read_motive_csv(path: str | Path, up_axis: str = "y") -> tuple[MarkerTake, C
     except UnicodeDecodeError as err:
         raise ValueError(f"motive: expected a UTF-8 CSV export, got bytes that are not text in {path} "
                          f"({err.reason} at byte {err.start})") from None
-    rows = list(csv.reader(io.StringIO(text)))
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as err:
+        raise ValueError(f"motive: expected a CSV export, got a file the CSV reader refuses in {path}: {err}") from None
     report = CsvReport()
     if not rows or len(rows[0]) < 2 or rows[0][0].strip() != "Format Version":
         raise ValueError(f"motive: expected a CSV export with its header (first cell 'Format Version'), got "
@@ -123,11 +133,19 @@ def read_motive_csv(path: str | Path, up_axis: str = "y") -> tuple[MarkerTake, C
             key = kind or "(untyped)"
             report.skipped_columns[key] = report.skipped_columns.get(key, 0) + 1
             continue
-        columns.setdefault(name, {})[axes[c].strip()] = c
+        axis = axes[c].strip() if c < len(axes) else ""
+        if axis in columns.get(name, {}):
+            raise ValueError(f"motive: expected each marker name once, got {name!r} twice (its {axis} column again, "
+                             f"column {c + 1}) in {path}: rename the markers in Motive before exporting")
+        columns.setdefault(name, {})[axis] = c
+    incomplete = sorted(n for n, ax in columns.items() if not set(ax) >= {"X", "Y", "Z"})
+    report.incomplete_markers = incomplete
     names = tuple(n for n, ax in columns.items() if set(ax) >= {"X", "Y", "Z"})
     if not names:
         raise ValueError(f"motive: expected physical Marker columns (X, Y, Z positions) in {path}, got none "
-                         f"(columns by type: {report.skipped_columns}); export with 'Markers' on")
+                         f"(columns by type: {report.skipped_columns}"
+                         f"{'; without all of X, Y, Z: ' + ', '.join(incomplete) if incomplete else ''}); "
+                         "export with 'Markers' on")
     index = np.array([[columns[n][a] for a in "XYZ"] for n in names])
     t, P = [], []
     for r, row in enumerate(rows[frame_row + 1:], start=frame_row + 2):
@@ -157,8 +175,11 @@ def read_motive_csv(path: str | Path, up_axis: str = "y") -> tuple[MarkerTake, C
         rate = float(report.header.get("Export Frame Rate", "nan"))
     except ValueError:
         rate = float("nan")
-    if not np.isfinite(rate) or rate <= 0:
-        rate = float(1.0 / np.median(np.diff(t_s)))
+    spacing = np.diff(t_s)
+    from_times = float(1.0 / np.median(spacing))
+    agrees = np.isfinite(rate) and rate > 0 and min(abs(rate * np.median(spacing) - 1.0), abs(rate * np.min(spacing) - 1.0)) < 0.01
+    if not agrees:
+        rate = from_times    # the frames' own spacing, where the header says nothing or something else
     take = MarkerTake(t_s, names, np.array(P), rate, up_axis, report.header.get("Take Name", path.stem))
     return take, report
 
@@ -201,13 +222,15 @@ DOWN = np.array([0.0, 0.0, -1.0])
 
 @dataclass
 class Reconstruction:
-    """How the reference was made: frames, frames dropped (tip lost), segment poses by markers seen."""
+    """How the reference was made: frames, frames dropped (tip lost, or a rebuild that broke the links' lengths),
+    segment poses by markers seen."""
 
     frames: int
     dropped_frames: int
     reconstructed_frames: int        # frames in which an interior segment had to be reconstructed
     segments_by_markers_seen: dict   # {3: count, 2: ..., 1: ..., 0: ...} over kept frames and segments
     base_fit_rms_mm: float
+    rebuild_failed: int = 0          # of the dropped frames, those whose chain broke its links' lengths
 
     @property
     def reconstructed_share(self) -> float:
@@ -217,7 +240,7 @@ class Reconstruction:
     def as_dict(self) -> dict:
         return {"frames": self.frames, "dropped_frames": self.dropped_frames,
                 "reconstructed_frames": self.reconstructed_frames,
-                "reconstructed_share": round(self.reconstructed_share, 4),
+                "reconstructed_share": round(self.reconstructed_share, 4), "rebuild_failed": self.rebuild_failed,
                 "segments_by_markers_seen": {str(k): v for k, v in self.segments_by_markers_seen.items()},
                 "base_fit_rms_mm": round(self.base_fit_rms_mm, 3)}
 
@@ -227,7 +250,7 @@ def reconstruct(take: MarkerTake, marker_map: MarkerMap, pivot_spacing_m: float,
     """The robot's ground truth from a take (module docstring), stamped ``start_s`` + the take's time (the robot
     time of the take's first frame, from the user's sync; scoring then fits the residual offset)."""
     missing = [n for b in (marker_map.base, *marker_map.segments) for n in b.names if n not in take.names]
-    if missing:
+    if missing:  # (a marker exported without all of X, Y and Z is not in the take)
         raise ValueError(f"motive: expected every marker of the map in the take, got none of "
                          f"{', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''} (take has "
                          f"{', '.join(take.names[:6])}{' ...' if len(take.names) > 6 else ''})")
@@ -249,6 +272,15 @@ def reconstruct(take: MarkerTake, marker_map: MarkerMap, pivot_spacing_m: float,
     p0 = np.median(tb, axis=0)
     model = R_fit.apply(marker_map.base.positions_m) + p0
     base_rms = float(1e3 * np.sqrt(np.mean(np.sum((base_seen[full] - model[None]) ** 2, axis=2))))
+    if base_rms > MAX_BASE_RMS_MM:
+        raise ValueError(f"motive: expected the base markers where the map puts them (rigid-fit RMS <= "
+                         f"{MAX_BASE_RMS_MM:g} mm), got {base_rms:.1f} mm: the take's length unit or the map's base "
+                         "positions are wrong")
+    tilt = float(np.degrees(np.arccos(np.clip(R_fit.apply([0.0, 0.0, 1.0])[2], -1.0, 1.0))))
+    if tilt > MAX_BASE_TILT_DEG:
+        raise ValueError(f"motive: expected the base level in the export's up axis {marker_map.up_axis!r} (its "
+                         f"markers' fit tilted <= {MAX_BASE_TILT_DEG:g} deg), got {tilt:.0f} deg: is the map's "
+                         "up_axis the export's (Motive's default is \"y\")?")
     # up is Motive's (its ground plane's), not the fit's: a millimetre of marker placement on the base tilts the
     # fit by a degree, which the chain's length turns into millimetres at the tip; the base hangs level
     x_axis = R_fit.apply([1.0, 0.0, 0.0])
@@ -280,6 +312,14 @@ def reconstruct(take: MarkerTake, marker_map: MarkerMap, pivot_spacing_m: float,
         _chain_pass(segments, redo, P, R, L)
         if not len(redo) or np.nanmax(np.abs(P[redo] - before)) < 1e-7:
             break
+    # a rebuild that leaves a link far from its length did not find the chain (one marker per segment leaves
+    # the poses above a lost segment weakly fixed): the frame is dropped, not scored
+    # a frame whose chain breaks its links' lengths was not found (a lost segment leaves the poses above it
+    # weakly fixed by one marker each): it is dropped, not scored
+    links = np.abs(np.linalg.norm(np.diff(P, axis=1), axis=2) - L)                  # (T, N)
+    failed = np.flatnonzero(keep & ~(np.max(links, axis=1) <= MAX_LINK_ERROR_M))
+    keep[failed] = False
+    redo = np.setdiff1d(redo, failed)
     counts = {c: int(np.sum(np.minimum(seen_count[keep], 3) == c)) for c in (3, 2, 1, 0)}
     kept = np.flatnonzero(keep)
     quats = np.empty((len(kept), N + 1, 4))
@@ -287,7 +327,7 @@ def reconstruct(take: MarkerTake, marker_map: MarkerMap, pivot_spacing_m: float,
     if len(kept):
         quats[:, 1:] = Rotation.from_matrix(R[kept, 1:].reshape(-1, 3, 3)).as_quat().reshape(len(kept), N, 4)
     truth = [GroundTruth(float(start_s + take.t_s[f]), P[f].copy(), quats[k], np.zeros(0)) for k, f in enumerate(kept)]
-    rec = Reconstruction(T, int(np.sum(~keep)), len(redo), counts, base_rms)
+    rec = Reconstruction(T, int(np.sum(~keep)), len(redo), counts, base_rms, rebuild_failed=int(len(failed)))
     if not truth:
         raise ValueError(f"motive: expected frames in which the tip segment is seen, got none of {T}")
     return truth, rec
@@ -327,8 +367,7 @@ def _one_marker(local: np.ndarray, seen: np.ndarray, p_below: np.ndarray, R_belo
     (k links where the k - 1 segments between were lost: then only a first guess)."""
     v = _unit(np.einsum("fji,fj->fi", R_below, seen - p_below))       # in the body below's frame
     w = local - np.asarray(L, dtype=float).reshape(-1, 1) * np.array([0.0, 0.0, 1.0])
-    ab = _swing(np.tile(DOWN, (len(v), 1)), v)                         # a first guess: the axis along v
-    ab = Rotation.from_matrix(ab).as_rotvec()[:, :2]
+    ab = np.zeros((len(v), 2))                                          # from the body below's pose: the nearest
 
     def residual(x: np.ndarray) -> np.ndarray:
         rv = np.column_stack([x, np.zeros(len(x))])

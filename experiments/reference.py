@@ -64,19 +64,38 @@ def mocap_reference(truth: list[GroundTruth], config: RobotConfig, *, planar: bo
     return Reference(ref, rec, csv_path, map_path, floor)
 
 
-def where_seen(t_s: np.ndarray, reference: list[GroundTruth], *, max_gap_s: float = 0.035,
-               offsets_s: np.ndarray = DEFAULT_OFFSETS_S) -> np.ndarray:
-    """(T,) True where the reference has no gap (frames dropped: its tip was lost) within the scoring's offsets
-    of t_s: the paper's "evaluation restricted to measured positions"; scoring across a gap would compare
-    with a line drawn through it."""
-    t_ref = np.array([g.t_s for g in reference])
-    t = np.asarray(t_s, dtype=float)
-    lo, hi = t + float(np.min(offsets_s)), t + float(np.max(offsets_s))
-    ok = (lo >= t_ref[0]) & (hi <= t_ref[-1])
-    gaps = np.flatnonzero(np.diff(t_ref) > max_gap_s)
-    for k in gaps:   # a gap (t_ref[k], t_ref[k + 1]) overlapping [lo, hi]
-        ok &= ~((lo < t_ref[k + 1]) & (hi > t_ref[k]))
-    return ok
+class Coverage:
+    """Where a reference saw the robot: times whose scoring window (the offsets' span) holds no gap of the
+    reference (frames dropped: its tip was lost), the paper's "evaluation restricted to measured positions";
+    scoring across a gap would compare with a line drawn through it. A gap is a step over ``max_gap_s``
+    (default 1.5 frame periods of the reference's own rate). Built once, asked in O(log gaps) per time."""
+
+    def __init__(self, reference: list[GroundTruth], *, max_gap_s: float | None = None,
+                 offsets_s: np.ndarray = DEFAULT_OFFSETS_S) -> None:
+        t_ref = np.array([g.t_s for g in reference])
+        if len(t_ref) < 2:
+            raise ValueError(f"reference: expected at least 2 frames, got {len(t_ref)}")
+        step = np.diff(t_ref)
+        limit = 1.5 * float(np.median(step)) if max_gap_s is None else float(max_gap_s)
+        k = np.flatnonzero(step > limit)
+        self.first, self.last = float(t_ref[0]), float(t_ref[-1])
+        self.gap_start, self.gap_end = t_ref[k], t_ref[k + 1]
+        self.lo, self.hi = float(np.min(offsets_s)), float(np.max(offsets_s))
+
+    def __call__(self, t_s) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        lo, hi = t + self.lo, t + self.hi
+        ok = (lo >= self.first) & (hi <= self.last)
+        # the first gap ending after lo overlaps [lo, hi] if it starts before hi
+        j = np.searchsorted(self.gap_end, lo, side="right")
+        has = j < len(self.gap_end)
+        ok[has] &= ~(self.gap_start[j[has]] < hi[has])
+        return ok
+
+
+def where_seen(t_s, reference: list[GroundTruth], **kw) -> np.ndarray:
+    """(T,) :class:`Coverage` of ``reference`` at times t_s."""
+    return Coverage(reference, **kw)(t_s)
 
 
 def seen_estimates(estimates: list, reference: list[GroundTruth]) -> list:

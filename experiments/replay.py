@@ -18,7 +18,7 @@ import numpy as np
 from tdcr.estimation.estimate import Health
 from tdcr.estimation.inputs import check_round
 from tdcr.estimation.observers import make_observer
-from tdcr.experiments.reference import where_seen
+from tdcr.experiments.reference import Coverage
 from tdcr.experiments.metrics import StreamingScore
 from tdcr.experiments.recording import RecordingError, RecordingReader
 from tdcr.plants.config_io import ConfigError
@@ -55,7 +55,7 @@ def run(*, recording: str | Path, observer: str = "quaternion", joint_model: str
     trial is fused from its first frame (no window). ``score_from_s``: scoring starts this long after
     the first attitude frame (default: the window's end for ``fused`` and ``magnetic`` without
     ``same_power_up``, else at once; give it to score every variant over the same span). ``headings``:
-    the window's heading origins ("auto", "shared", "fit"); with a calibration, ``window_s=0`` and
+    the window's heading origins ("auto", "shared", "fit", "earth"); with a calibration, ``window_s=0`` and
     ``headings="shared"`` build the env's observer (compression included when the calibration has a
     stiffness). The file is opened once and every pass reads the same bytes (even if the path is replaced
     or a live ``.partial`` grows meanwhile). The summary carries the read report
@@ -96,7 +96,7 @@ def _mocap_reference(mocap, markers, start_s: float, config) -> dict | None:
     marker_map.check_robot(config.n_modules)
     take, csv_report = read_motive_csv(mocap, marker_map.up_axis)
     truth, rec = reconstruct(take, marker_map, config.pivot_spacing_m, start_s=start_s)
-    return {"truth": truth, "summary": {"file": str(mocap), "take": take.take_name, **rec.as_dict(),
+    return {"truth": truth, "coverage": Coverage(truth), "summary": {"file": str(mocap), "take": take.take_name, **rec.as_dict(),
                                         "rows_malformed": csv_report.rows_malformed,
                                         "first_malformed_row": csv_report.first_malformed_row}}
 
@@ -156,7 +156,7 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
                     for flag in Health:
                         if flag and np.any(e.health & flag):
                             flags[flag.name] += 1
-                    if e.t_s >= t_first + score_from_s and (reference is None or where_seen([e.t_s], reference["truth"])[0]):
+                    if e.t_s >= t_first + score_from_s and (reference is None or reference["coverage"](e.t_s)[0]):
                         yield e
             seen = (r.report.digest, r.report.records, [str(d) for d in r.report.damage], frames, estimates)
             if "seen" in last and last["seen"] != seen:  # the same open file, rewritten in place meanwhile

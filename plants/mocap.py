@@ -114,9 +114,15 @@ class MarkerMap:
 
     @classmethod
     def from_mapping(cls, data: dict) -> "MarkerMap":
-        def body(d, what: str) -> BodyMarkers:
+        def body(d, what: str, keys: set) -> BodyMarkers:
             if not isinstance(d, dict) or "markers" not in d or "positions_m" not in d:
                 raise ValueError(f"expected {what} with 'markers' and 'positions_m', got {d!r}"[:200])
+            unknown = set(d) - keys
+            if unknown:
+                raise ValueError(f"expected {what} to hold only {', '.join(sorted(keys))}, got also "
+                                 f"{', '.join(sorted(unknown))}")
+            if not isinstance(d["markers"], list) or not all(isinstance(n, str) for n in d["markers"]):
+                raise ValueError(f"expected {what}'s markers as a list of names, got {d['markers']!r}"[:200])
             try:
                 pos = np.array(d["positions_m"], dtype=float)
             except (TypeError, ValueError):
@@ -135,7 +141,8 @@ class MarkerMap:
         indices = [s.get("index") if isinstance(s, dict) else None for s in segs]
         if indices != list(range(1, len(segs) + 1)):
             raise ValueError(f"expected segments indexed 1..{len(segs)} in order, got indices {indices}")
-        return cls(body(data["base"], "the base"), tuple(body(s, f"segment {i + 1}") for i, s in enumerate(segs)),
+        return cls(body(data["base"], "the base", {"markers", "positions_m"}),
+                   tuple(body(s, f"segment {i + 1}", {"index", "markers", "positions_m"}) for i, s in enumerate(segs)),
                    str(data.get("up_axis", "y")))
 
     def check_robot(self, n_modules: int) -> None:

@@ -82,3 +82,57 @@ def test_bad_readings_are_skipped_and_shapes_checked():
     assert eh.frames == 0 and np.all(np.isnan(eh.offsets_rad())) and not np.any(eh.usable())
     with pytest.raises(ValueError, match="hard-iron offsets of shape"):
         EarthHeadings(4, W, np.zeros((3, 3)))
+
+
+def test_a_disturbance_that_keeps_the_magnitude_is_caught_by_its_scatter_on_its_own_board():
+    """A field that swings the horizontal direction by +-20 deg at one board (steel near the base, a servo's
+    magnet turning) leaves the magnitude alone: the heading's scatter about its smoothed value catches it, on
+    that board (the base here) and on no other."""
+    frames, W, h = boards()
+    eh = EarthHeadings(4, W, h)
+    for tk, q, m, _, R_WS in frames:
+        m = m.copy()
+        swing = Rotation.from_euler("z", np.radians(20.0) * np.sin(2 * np.pi * 1.3 * tk))
+        m_true = R_WS[0].inv().apply(swing.apply(B_W))                # the base's field turned, not scaled
+        m[0] = np.linalg.inv(W[0]) @ m_true + h[0]
+        eh.update(tk, q, m)
+    usable = eh.usable()
+    assert not usable[0] and np.all(usable[1:]), usable
+    assert np.degrees(eh.scatter_rad()[0]) > 6.0 > np.degrees(np.max(eh.scatter_rad()[1:]))
+
+
+def test_a_board_that_reads_nothing_now_and_then_leaves_the_others_alone():
+    frames, W, h = boards()
+    eh = EarthHeadings(4, W, h)
+    rng = np.random.default_rng(5)
+    for tk, q, m, _, _ in frames:
+        m = m.copy()
+        if rng.random() < 0.3:
+            m[3] = np.nan
+        eh.update(tk, q, m)
+    assert eh.frames == len(frames) and np.all(eh.usable())
+    ts = np.array([f[0] for f in frames[20:-20:7]])
+    want = np.array([f[3] for f in frames[20:-20:7]])
+    err = np.abs(wrap_deg(eh.offsets_at(ts) - want))
+    assert np.max(err[:, :3]) < 1e-6             # the other boards: exact, as with no gaps
+    assert np.max(err[:, 3]) < 0.3               # its own 2 s means lean where its gaps fall (1 deg/s drift)
+    with pytest.raises(ValueError, match="iron corrections of shape"):
+        EarthHeadings(4, np.eye(3))
+
+
+def test_the_fused_observer_refuses_earth_headings_it_cannot_read_naming_the_board(config):
+    """headings="earth" with one board's magnetometer dead: refused at the window's end, naming board 2."""
+    from tdcr.estimation.fused import FusedObserver
+    from tdcr.experiments.sim_robot import sim_joint_model
+    from tdcr.plants.measurements import AttitudeFrame
+
+    n = config.n_boards
+    obs = FusedObserver(n, config.pivot_spacing_m, sim_joint_model(config), init_s=np.inf, headings="earth")
+    m = np.tile(Rotation.identity().inv().apply(B_W), (n, 1))
+    for k in range(40):
+        mag = m + 1e-7 * np.random.default_rng(k).standard_normal((n, 3))
+        mag[2] = np.nan
+        obs.update(AttitudeFrame(0.06 * k, np.full(n, 0.06 * k), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
+                                 np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)), mag))
+    with pytest.raises(ValueError, match=r"board\(s\) 2 "):
+        obs.finish_window()

@@ -196,3 +196,52 @@ def test_the_simulated_motive_behaves_as_stated(config, curl):
     take, _ = simulate_take(truth[:5], mm, seed=1, behaviour=EXACT, obstacles=(box,))
     hidden = {n.split("_")[0] for n, h in zip(take.names, np.isnan(take.positions_m[0, :, 0])) if h}
     assert f"s{config.n_modules}" in hidden and "s1" not in hidden
+
+
+def test_takes_that_cannot_be_the_map_or_the_file_are_refused(config, curl, tmp_path):
+    """A map with the wrong up axis (the base then stands on its side), a take in millimetres labelled metres
+    (the base does not fit its layout), a marker named twice, a line past the CSV reader's field limit."""
+    mm = robot_marker_map(config, 3)
+    take, _ = simulate_take(curl, mm, seed=3, behaviour=EXACT)
+    z_up = MarkerMap(mm.base, mm.segments, "z")
+    with pytest.raises(ValueError, match="up_axis"):
+        reconstruct(take, z_up, config.pivot_spacing_m)
+    in_mm = MarkerTake(take.t_s, take.names, 1e3 * take.positions_m, take.rate_hz, take.up_axis)
+    with pytest.raises(ValueError, match="length unit or the map's base"):
+        reconstruct(in_mm, mm, config.pivot_spacing_m)
+    twice = MOTIVE_CSV.replace(",a,a,a,b,b,b", ",a,a,a,a,a,a")
+    (tmp_path / "twice.csv").write_text(twice)
+    with pytest.raises(ValueError, match="'a' twice"):
+        read_motive_csv(tmp_path / "twice.csv")
+    (tmp_path / "long.csv").write_text(MOTIVE_CSV + '0,"' + "9" * 200_000 + '"\n')
+    with pytest.raises(ValueError, match="CSV reader refuses"):
+        read_motive_csv(tmp_path / "long.csv")
+    (tmp_path / "map.toml").write_text(mm.to_toml().replace("[base]", "[base]\nradius = 3"))
+    with pytest.raises(ValueError, match="only markers, positions_m, got also radius"):
+        MarkerMap.load(tmp_path / "map.toml")
+
+
+def test_a_pose_solved_wrongly_is_dropped_not_scored(config, curl):
+    """One marker knocked 5 cm in one frame: the chain it gives breaks a link's length, and that frame is
+    dropped (counted), the others kept exact."""
+    mm = robot_marker_map(config, 1)
+    take, _ = simulate_take(curl, mm, seed=3, behaviour=EXACT)
+    P = take.positions_m.copy()
+    P[30, take.names.index("s5_1")] += 0.05
+    ref, rec = reconstruct(MarkerTake(take.t_s, take.names, P, take.rate_hz, take.up_axis), mm, config.pivot_spacing_m,
+                           start_s=curl[0].t_s)
+    assert rec.dropped_frames == 1 and rec.rebuild_failed == 1 and len(ref) == len(curl) - 1
+    assert pivot_error_mm(ref, curl) < 0.05
+
+
+def test_a_gap_is_a_gap_at_any_frame_rate(config, curl):
+    """The coverage's gap is 1.5 of the reference's own frame periods: a 25 Hz take is covered throughout, and
+    one lost frame at 100 Hz is a gap."""
+    from tdcr.experiments.reference import Coverage
+
+    slow = curl[::4]
+    t = np.array([g.t_s for g in curl])
+    assert np.all(Coverage(slow)(t[15:-15]))
+    holed = curl[:100] + curl[101:]
+    seen = Coverage(holed)(t)
+    assert not np.any(seen[91:110]) and np.all(seen[20:89])
