@@ -38,7 +38,10 @@ from tdcr.plants.sim import scenarios
 from tdcr.plants.sim.training_rig import collect
 
 
-def _mean_std(values: list[float]) -> list[float]:
+def _mean_std(values: list[float]) -> list[float] | None:
+    """[mean, std] rounded; None for no values (a scenario whose references all lost the tip)."""
+    if not values:
+        return None
     return [round(float(np.mean(values)), 2), round(float(np.std(values)), 2)]
 
 
@@ -49,7 +52,7 @@ def markdown_table(result: dict, metric: str) -> str:
     rows = []
     for v in result["pooled"]:
         cells = [result["scenarios"][n][v][metric] for n in names] + [result["pooled"][v][metric]]
-        rows.append(f"| {v} | " + " | ".join(f"{m:.1f} +- {s:.1f}" for m, s in cells) + " |")
+        rows.append(f"| {v} | " + " | ".join("n/a" if c is None else f"{c[0]:.1f} +- {c[1]:.1f}" for c in cells) + " |")
     return head + "\n".join(rows) + "\n"
 
 
@@ -68,13 +71,15 @@ def floor_table(floors: dict[str, list]) -> dict:
     """Per scenario, the reference against exact truth over its trials: backbone and tip RMSE, the share of
     frames with a reconstructed interior segment and of frames dropped (tip lost); and the best trial."""
     out = {}
-    for name, refs in floors.items():
-        rec = [r.reconstruction for r in refs]
+    for name, all_refs in floors.items():
+        rec = [r.reconstruction for r in all_refs]
+        refs = [r for r in all_refs if r.floor is not None]
         out[name] = {"backbone_rmse_mm": _mean_std([r.floor.backbone_rmse_mm for r in refs]),
                      "tip_rmse_mm": _mean_std([r.floor.tip_rmse_mm for r in refs]),
                      "reconstructed_share": _mean_std([x.reconstructed_share for x in rec]),
-                     "dropped_share": _mean_std([x.dropped_frames / x.frames for x in rec])}
-    every = [r.floor.backbone_rmse_mm for refs in floors.values() for r in refs]
+                     "dropped_share": _mean_std([x.dropped_frames / x.frames for x in rec]),
+                     "trials_unscored": len(all_refs) - len(refs)}
+    every = [r.floor.backbone_rmse_mm for refs in floors.values() for r in refs if r.floor is not None]
     out["best_trial_backbone_rmse_mm"] = round(float(min(every)), 2) if every else None
     return out
 
@@ -87,9 +92,10 @@ def mocap_markdown(mocap: dict) -> str:
     for name, f in mocap["floor"].items():
         if name == "best_trial_backbone_rmse_mm":
             continue
-        lines.append(f"| {name} | {f['backbone_rmse_mm'][0]:.1f} +- {f['backbone_rmse_mm'][1]:.1f} | "
-                     f"{f['tip_rmse_mm'][0]:.1f} +- {f['tip_rmse_mm'][1]:.1f} | "
-                     f"{100 * f['reconstructed_share'][0]:.0f} % | {100 * f['dropped_share'][0]:.0f} % |")
+        cell = lambda c: "n/a" if c is None else f"{c[0]:.1f} +- {c[1]:.1f}"
+        lines.append(f"| {name} | {cell(f['backbone_rmse_mm'])} | {cell(f['tip_rmse_mm'])} | "
+                     f"{100 * f['reconstructed_share'][0]:.0f} % | {100 * f['dropped_share'][0]:.0f} % |"
+                     + (f" (trials whose take lost the tip throughout: {f['trials_unscored']})" if f["trials_unscored"] else ""))
     p = mocap["paper_floor_mm"]
     lines.append(f"\nBest trial {mocap['floor']['best_trial_backbone_rmse_mm']} mm. The paper's floor: "
                  f"{p['without_contact']} mm without contact, {p['with_contact']} mm with contact, {p['best_trial']} mm "
@@ -205,9 +211,12 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
                 floors[name].append(ref)
                 for v in VARIANTS:
                     est, fixes = observe(v, config, model, calibration, records, init_s)
-                    seen = (seen_estimates(est, ref.truth), seen_fixes(fixes, ref.truth))
-                    for against, tr, table, (e, f) in (("truth", truth, per, (est, fixes)),
-                                                       ("mocap", ref.truth, per_ref, seen)):
+                    sides = [("truth", truth, per, (est, fixes))]
+                    if ref.floor is not None:   # a take that lost the tip throughout scores nothing
+                        seen = (seen_estimates(est, ref.truth), seen_fixes(fixes, ref.truth))
+                        if seen[0]:
+                            sides.append(("mocap", ref.truth, per_ref, seen))
+                    for against, tr, table, (e, f) in sides:
                         s = score(e, tr)
                         if v == "fused":
                             fix_errors[against].append(fix_errors_deg(f, tr, align(e, tr)))

@@ -66,6 +66,9 @@ def _against_mocap(trace, truths: list, env, config: RobotConfig, seed: int, tar
         stem = (out_path.stem if out_path is not None else "height-hold") + "-mocap"
         ref = mocap_reference(truths, config, planar=False, seed=seed, folder=folder, stem=stem, from_s=env.t0_s)
     L = config.pivot_spacing_m
+    if len(ref.truth) < 3:
+        raise ValueError(f"height hold: the simulated reference kept {len(ref.truth)} frames of "
+                         f"{ref.reconstruction.frames}: it lost the tip throughout")
     t_ref = np.array([g.t_s for g in ref.truth]) - env.t0_s
     h_ref = np.array([g.tip_height_m(L) for g in ref.truth])
     seen = where_seen(trace.t_s + env.t0_s, ref.truth)

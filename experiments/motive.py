@@ -248,7 +248,8 @@ class Reconstruction:
 def reconstruct(take: MarkerTake, marker_map: MarkerMap, pivot_spacing_m: float, *,
                 start_s: float = 0.0) -> tuple[list[GroundTruth], Reconstruction]:
     """The robot's ground truth from a take (module docstring), stamped ``start_s`` + the take's time (the robot
-    time of the take's first frame, from the user's sync; scoring then fits the residual offset)."""
+    time of the take's first frame, from the user's sync; scoring then fits the residual offset). The list is
+    empty when no frame could be kept (the tip never seen): the caller says what that means for it."""
     missing = [n for b in (marker_map.base, *marker_map.segments) for n in b.names if n not in take.names]
     if missing:  # (a marker exported without all of X, Y and Z is not in the take)
         raise ValueError(f"motive: expected every marker of the map in the take, got none of "
@@ -328,8 +329,6 @@ def reconstruct(take: MarkerTake, marker_map: MarkerMap, pivot_spacing_m: float,
         quats[:, 1:] = Rotation.from_matrix(R[kept, 1:].reshape(-1, 3, 3)).as_quat().reshape(len(kept), N, 4)
     truth = [GroundTruth(float(start_s + take.t_s[f]), P[f].copy(), quats[k], np.zeros(0)) for k, f in enumerate(kept)]
     rec = Reconstruction(T, int(np.sum(~keep)), len(redo), counts, base_rms, rebuild_failed=int(len(failed)))
-    if not truth:
-        raise ValueError(f"motive: expected frames in which the tip segment is seen, got none of {T}")
     return truth, rec
 
 

@@ -32,7 +32,7 @@ class Reference:
     reconstruction: Reconstruction
     csv_path: Path
     map_path: Path
-    floor: Scores
+    floor: Scores | None        # None when the take kept too few frames to score (the tip lost throughout)
 
 
 def trial_marker_map(config: RobotConfig, planar: bool) -> MarkerMap:
@@ -60,6 +60,8 @@ def mocap_reference(truth: list[GroundTruth], config: RobotConfig, *, planar: bo
     ref, rec = reconstruct(read, marker_map, config.pivot_spacing_m, start_s=filmed[0].t_s)
     ref = [g for g in ref if g.t_s >= from_s]
     scored = [g for g in truth if g.t_s >= from_s]
+    if len(ref) < 2:
+        return Reference(ref, rec, csv_path, map_path, None)
     floor = score(reference_estimates(ref, config.pivot_spacing_m), scored)
     return Reference(ref, rec, csv_path, map_path, floor)
 

@@ -96,6 +96,10 @@ def _mocap_reference(mocap, markers, start_s: float, config) -> dict | None:
     marker_map.check_robot(config.n_modules)
     take, csv_report = read_motive_csv(mocap, marker_map.up_axis)
     truth, rec = reconstruct(take, marker_map, config.pivot_spacing_m, start_s=start_s)
+    if len(truth) < 2:
+        raise ValueError(f"replay: expected a take that sees the robot's tip, got {len(truth)} usable frames of "
+                         f"{rec.frames} in {mocap} ({rec.dropped_frames} dropped: the tip segment lost, or a chain "
+                         "that broke its links' lengths)")
     return {"truth": truth, "coverage": Coverage(truth), "summary": {"file": str(mocap), "take": take.take_name, **rec.as_dict(),
                                         "rows_malformed": csv_report.rows_malformed,
                                         "first_malformed_row": csv_report.first_malformed_row}}

@@ -40,7 +40,7 @@ def test_evaluate_writes_a_table_of_every_variant_and_scenario(tmp_path):
             assert pooled[v][metric][1] == pytest.approx(std, abs=0.03), (v, metric)
     assert pooled["quaternion"]["backbone_rmse_mm"][0] < 10.0
     assert min(pooled["accel"]["backbone_rmse_mm"][0], pooled["accel-quat"]["backbone_rmse_mm"][0]) > 50.0
-    assert (tmp_path / "table.md").read_text().count("| fused |") == 3  # backbone, tip, drift
+    assert (tmp_path / "table.md").read_text().count("| fused |") == 5  # backbone, tip, drift; both against mocap
     assert json.loads((tmp_path / "table.json").read_text())["pooled"] == pooled
     assert (tmp_path / "figure.png").stat().st_size > 10_000
     # the drift columns and the fixes' errors; the calibration it used, saved
@@ -65,7 +65,14 @@ def test_evaluate_writes_a_table_of_every_variant_and_scenario(tmp_path):
     assert set(mocap["scenarios"]) == set(NAMES) and set(mocap["pooled"]) == set(VARIANTS)
     assert len(list((tmp_path / "mocap").glob("*.csv"))) == len(NAMES) * trials
     assert {p.name for p in (tmp_path / "mocap").glob("*.toml")} == {"markers-planar.toml", "markers-3d.toml"}
+    scored = []
     for name in NAMES:
+        if mocap["floor"][name]["backbone_rmse_mm"] is None:
+            # every take of these short trials lost the tip (pressed into the box throughout): said, not scored
+            assert name == "2d-obstacle" and mocap["floor"][name]["trials_unscored"] == trials
+            assert mocap["scenarios"][name]["fused"]["backbone_rmse_mm"] is None
+            continue
+        scored.append(name)
         floor = mocap["floor"][name]["backbone_rmse_mm"][0]
         # the reference's own error (placement 1 mm, jitter, reconstruction, its fitted frame): near the paper's
         # 2.0 mm without contact, never zero
@@ -76,6 +83,7 @@ def test_evaluate_writes_a_table_of_every_variant_and_scenario(tmp_path):
             # the triangle inequality in RMS, with slack for the two comparisons' own fitted frames (and for
             # the frames the reference lost): a reference scored across its gaps breaks it
             assert abs(ref - true) <= floor + 2.0, (name, v, ref, true, floor)
-    assert mocap["floor"]["best_trial_backbone_rmse_mm"] <= min(mocap["floor"][n]["backbone_rmse_mm"][0] for n in NAMES)
+    assert len(scored) >= 3
+    assert mocap["floor"]["best_trial_backbone_rmse_mm"] <= min(mocap["floor"][n]["backbone_rmse_mm"][0] for n in scored)
     assert mocap["magnetic_fix_error_deg"]["fixes"] > 0
     assert "Against the motion-capture reference" in (tmp_path / "table.md").read_text()
