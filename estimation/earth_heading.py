@@ -63,6 +63,16 @@ class EarthHeadings:
     def frames(self) -> int:
         return len(self._t)
 
+    @property
+    def first_t_s(self) -> float:
+        """The first frame's time (NaN before any)."""
+        return self._t[0] if self._t else float("nan")
+
+    @property
+    def last_t_s(self) -> float:
+        """The last frame's time (NaN before any)."""
+        return self._t[-1] if self._t else float("nan")
+
     def update(self, t_s: float, q_xyzw: np.ndarray, mag_S: np.ndarray) -> None:
         """One attitude frame's quaternions and magnetometer readings (coil off)."""
         m = np.einsum("nij,nj->ni", self.W, np.asarray(mag_S, dtype=float) - self.h)

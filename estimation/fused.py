@@ -37,7 +37,7 @@ from tdcr.estimation.eskf import SegmentFilterBank
 from tdcr.estimation.estimate import Estimate, Health
 from tdcr.estimation.joint_model import JointModel
 from tdcr.estimation.quaternion import QuaternionObserver
-from tdcr.estimation.earth_heading import EarthHeadings
+from tdcr.estimation.earth_heading import SMOOTHING_S, EarthHeadings
 from tdcr.plants.measurements import AttitudeFrame, Record, SpoolState
 
 #: defaults: sigma_m about the joint model's magnetic error on the robot (a few degrees);
@@ -297,7 +297,8 @@ class FusedObserver:
 
     def _fit_alignments(self) -> None:
         """The window's calibration, joint by joint from the base (see the module docstring)."""
-        earth_ok = bool(np.all(self.earth.usable()))
+        usable = self.earth.usable()
+        earth_ok = bool(np.any(usable[1:] & usable[:-1]))     # a joint whose two boards read the Earth field
         if self.headings == "auto":
             fits = {"shared": self._fit_chain("shared"), "apart": self._fit_chain("apart")}
             if earth_ok:
@@ -307,9 +308,9 @@ class FusedObserver:
         else:
             mode = {"fit": "apart"}.get(self.headings, self.headings)
             if mode == "earth" and not earth_ok:
-                bad = np.flatnonzero(~self.earth.usable())
-                raise ValueError(f"fused observer: expected every board's magnetometer to read one Earth field for "
-                                 f"headings='earth', got disturbed or missing readings on board(s) "
+                bad = np.flatnonzero(~usable)
+                raise ValueError(f"fused observer: expected two neighbouring boards whose magnetometers read one Earth "
+                                 f"field for headings='earth', got disturbed or missing readings on board(s) "
                                  f"{', '.join(map(str, bad))} (scatter {np.round(np.degrees(self.earth.scatter_rad()), 1).tolist()} deg)")
             chosen = self._fit_chain(mode)
             self.headings_found = mode
@@ -333,48 +334,61 @@ class FusedObserver:
         """A_i, psi_i at the window's end, the fit's RMS angle of every board and each joint's fit, from the window's
         pulses. ``mode``: "shared" (one origin), "apart" (one per board, fitted: each board's heading also drifts
         with its travel, d_i per rad, fitted from the base down: joint i sees psi_i - psi_{i-1} = dpsi_i + d_i T_i
-        - d_{i-1} T_{i-1}) or "earth" (one per board, read off the Earth field at each pulse:
-        ``estimation/earth_heading.py``; A_i alone is fitted)."""
-        fit_heading = mode == "apart"
-        align, heading0, rms = self.align.copy(), np.zeros(self.n_boards), np.full(self.n_boards, np.nan)
+        - d_{i-1} T_{i-1}) or "earth" (one per board: a joint whose two boards both read an undisturbed Earth
+        field takes psi_i - psi_{i-1} from it at each pulse, ``estimation/earth_heading.py``, and fits A_i alone;
+        the other joints are fitted as "apart")."""
+        align, rms = self.align.copy(), np.full(self.n_boards, np.nan)
+        step_end = np.zeros(self.n_boards)          # psi_i - psi_{i-1} where the window ended
         drift = np.zeros(self.n_boards)
         fits: list[AlignmentFit | None] = [None] * self.n_boards
+        usable = self.earth.usable() if mode == "earth" else np.zeros(self.n_boards, dtype=bool)
+        H_end = self.earth.headings_at([self.earth.last_t_s - SMOOTHING_S / 2])[0] if mode == "earth" else None
         for i in range(1, self.n_boards):
             pairs = self._pairs[i]
             if len(pairs) < 3:
-                heading0[i] = heading0[i - 1]  # no data: assume the parent's origin
-                continue
+                continue                                  # no data: the parent's origin
             dB, R_par, u_q = (np.array([p[k] for p in pairs]) for k in range(3))
             saved = None if self.saved_alignment is None else self.saved_alignment[i]
+            # "earth": the joints whose two boards both read the Earth field take it; the others are fitted
             earth = None
-            if mode == "earth":  # psi_i - psi_{i-1} at each pulse, from the Earth field (pulses it did not see: out)
-                E = self.earth.offsets_at(np.array([p[3] for p in pairs]))
-                earth = np.angle(np.exp(1j * (E[:, i] - E[:, i - 1])))
+            if usable[i] and usable[i - 1]:  # psi_i - psi_{i-1} at each pulse (pulses it did not see: out)
+                H = self.earth.headings_at(np.array([p[3] for p in pairs]))
+                earth = np.angle(np.exp(1j * (H[:, i] - H[:, i - 1])))
                 seen = np.isfinite(earth)
-                if np.sum(seen) < 3:
-                    heading0[i] = heading0[i - 1]
-                    continue
-                dB, R_par, u_q, earth = dB[seen], R_par[seen], u_q[seen], earth[seen]
-            if saved is not None and not fit_heading:  # nothing to fit: how well the saved A explains the window
-                dpsi = 0.0 if earth is None else earth
-                align[i], rms[i] = saved, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i], dpsi_rad=dpsi)
+                if np.sum(seen) >= 3:
+                    dB, R_par, u_q, earth = dB[seen], R_par[seen], u_q[seen], earth[seen]
+                else:
+                    earth = None
+            fit_heading = mode == "apart" or (mode == "earth" and earth is None)
+            if earth is not None:
+                step_end[i] = np.angle(np.exp(1j * (H_end[i] - H_end[i - 1])))
+                if saved is not None:  # nothing to fit: how well the saved A explains the window
+                    rms[i] = alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i], dpsi_rad=earth)
+                    align[i], fits[i] = saved, AlignmentFit(saved, 0.0, rms[i], np.zeros(0), len(dB))
+                else:
+                    fits[i] = fit_alignment_report(self.model, dB, R_par, u_q, W=self.iron[i], known_dpsi_rad=earth)
+                    align[i], rms[i] = fits[i].A, fits[i].rms_rad
+            elif saved is not None and not fit_heading:  # nothing to fit: how well the saved A explains the window
+                align[i], rms[i] = saved, alignment_rms(self.model, dB, R_par, u_q, saved, W=self.iron[i])
                 fits[i] = AlignmentFit(saved, 0.0, rms[i], np.zeros(0), len(dB))
-                dpsi = 0.0
-            elif earth is not None:
-                fits[i] = fit_alignment_report(self.model, dB, R_par, u_q, W=self.iron[i], known_dpsi_rad=earth)
-                align[i], dpsi, rms[i] = fits[i].A, 0.0, fits[i].rms_rad
             else:
                 travel = np.array([p[4] for p in pairs]) if fit_heading else None
+                # the parent's own drift since the window began: measured where it reads the Earth field,
+                # else its fitted share of its travel
+                parent_end = drift[i - 1] * self._travel[i - 1]
                 known = -drift[i - 1] * np.array([p[5] for p in pairs]) if fit_heading else None
+                if fit_heading and usable[i - 1]:
+                    H0 = self.earth.headings_at([self.earth.first_t_s])[0, i - 1]
+                    moved = np.angle(np.exp(1j * (self.earth.headings_at(np.array([p[3] for p in pairs]))[:, i - 1] - H0)))
+                    known = -np.nan_to_num(moved)
+                    parent_end = float(np.angle(np.exp(1j * (H_end[i - 1] - H0))))
                 fits[i] = fit_alignment_report(self.model, dB, R_par, u_q, W=self.iron[i], A=saved,
                                                fit_heading=fit_heading, travel_rad=travel, known_dpsi_rad=known)
-                align[i], dpsi, rms[i] = fits[i].A, fits[i].dpsi_rad, fits[i].rms_rad
+                align[i], rms[i] = fits[i].A, fits[i].rms_rad
                 drift[i] = fits[i].heading_drift_share
-            heading0[i] = heading0[i - 1] + dpsi
-        if mode == "earth":  # read where the window ended
-            return align, self.earth.offsets_rad(), rms, fits
-        # the origins where the window ended (each drifted with its board's travel since the window began)
-        return align, heading0 + drift * self._travel, rms, fits
+                # the offset where the window ended: each origin drifted with its board's travel since it began
+                step_end[i] = fits[i].dpsi_rad + drift[i] * self._travel[i] - parent_end
+        return align, np.cumsum(step_end), rms, fits
 
     # --- the observer protocol -------------------------------------------
     def update(self, record: Record) -> Estimate | None:

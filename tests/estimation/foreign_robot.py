@@ -10,6 +10,8 @@ recordings:
   residual yaw of ``rest_yaw_deg_per_min`` with its own sign, so the drifts never cancel;
 * every board is mounted off by ``mount_yaw_deg`` in yaw and ``mount_tilt_deg`` in tilt;
 * the window bends the chain to ``bend_deg`` per joint in eight directions, 5 s each, after ``still_s``;
+* ``stray_T``: a field turning in the world at the first boards (servo magnets beside the base), which
+  their magnetometers read between pulses;
 * the bus: a 60 ms attitude sweep, postponed while a coil pulses; every 0.3 s one coil pulses for 40 ms
   (coils 0..N-1 in turn), its receiver read in four rounds at 5, 15, 25 and 35 ms.
 """
@@ -43,6 +45,8 @@ class ForeignRobot:
     mag_noise_T: float = 0.6e-6
     frame_s: float = 0.060
     pair_s: float = 0.300
+    #: a field turning in the world at 0.5 Hz at these boards (servo magnets beside the base), T per board
+    stray_T: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         rng = np.random.default_rng(self.seed)
@@ -139,6 +143,9 @@ class ForeignRobot:
                 accel = R_WS.inv().apply([0.0, 0.0, G])
                 gyro = np.tile(omega[:, None], (1, 3)) / np.sqrt(3.0)
                 mag = earth_S + self.rng.normal(0.0, self.mag_noise_T, (n, 3))
+                for b, amp in enumerate(self.stray_T):
+                    stray_W = amp * np.array([np.cos(np.pi * t), np.sin(np.pi * t), 0.0])
+                    mag[b] += R_WS[b].inv().apply(stray_W)
                 out.append(AttitudeFrame(t, np.full(n, t), q, accel, gyro, mag))
                 frame_next += self.frame_s
             if t >= next_pair - 1e-9:

@@ -120,19 +120,27 @@ def test_a_board_that_reads_nothing_now_and_then_leaves_the_others_alone():
         EarthHeadings(4, np.eye(3))
 
 
-def test_the_fused_observer_refuses_earth_headings_it_cannot_read_naming_the_board(config):
-    """headings="earth" with one board's magnetometer dead: refused at the window's end, naming board 2."""
+def test_the_fused_observer_refuses_earth_headings_it_cannot_read_naming_the_boards(config):
+    """headings="earth": a joint takes the Earth field only where both its boards read it, the others are fitted;
+    with no two neighbouring boards reading it (every other magnetometer dead) it is refused, naming them."""
     from tdcr.estimation.fused import FusedObserver
     from tdcr.experiments.sim_robot import sim_joint_model
     from tdcr.plants.measurements import AttitudeFrame
 
     n = config.n_boards
-    obs = FusedObserver(n, config.pivot_spacing_m, sim_joint_model(config), init_s=np.inf, headings="earth")
-    m = np.tile(Rotation.identity().inv().apply(B_W), (n, 1))
-    for k in range(40):
-        mag = m + 1e-7 * np.random.default_rng(k).standard_normal((n, 3))
-        mag[2] = np.nan
-        obs.update(AttitudeFrame(0.06 * k, np.full(n, 0.06 * k), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
-                                 np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)), mag))
-    with pytest.raises(ValueError, match=r"board\(s\) 2 "):
+    model = sim_joint_model(config)
+
+    def window(dead):
+        obs = FusedObserver(n, config.pivot_spacing_m, model, init_s=np.inf, headings="earth")
+        for k in range(40):
+            mag = np.tile(B_W, (n, 1)) + 1e-7 * np.random.default_rng(k).standard_normal((n, 3))
+            mag[list(dead)] = np.nan
+            obs.update(AttitudeFrame(0.06 * k, np.full(n, 0.06 * k), np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
+                                     np.tile([0.0, 0.0, 9.81], (n, 1)), np.zeros((n, 3)), mag))
         obs.finish_window()
+        return obs
+
+    assert window({2}).headings_found == "earth"
+    every_other = set(range(0, n, 2))
+    with pytest.raises(ValueError, match=r"board\(s\) " + ", ".join(map(str, sorted(every_other))) + " "):
+        window(every_other)

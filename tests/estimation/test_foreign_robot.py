@@ -9,7 +9,9 @@ Measured (seed 1, the rig-trained default joint model):
 * origins fitted per board with their drift (``headings="fit"``) bring that to 0.7-5.0 deg: about a vertical
   parent, A_i's turn about the joint axis and the origin trade off and the window cannot tell them apart;
 * origins read off the Earth field by each board's magnetometer (``headings="earth"``, chosen by "auto")
-  break that trade: A_i then lies 0.04-0.5 deg from the exact-origin fit, every joint.
+  break that trade: A_i then lies 0.04-0.5 deg from the exact-origin fit, every joint;
+* with the base's two boards disturbed (a turning stray field), only joints 1 and 2 fall back to fitted
+  origins (2.1 and 1.2 deg); the rest keep the Earth field.
 
 Against the mounts' pairwise rotation R_BS,i-1^T R_BS,i the Earth-field fit lies 1-4.0 deg off, as does the
 fit with exact origins (up to 3.9 deg): the rest is the receiver-side A_i's own limit (a coil board mounted
@@ -45,6 +47,9 @@ def fits(config):
     for name, headings in (("hard", "auto"), ("hard_fit", "fit"), ("hard_shared", "shared")):
         out[name] = calibrate_window(hard_records, model, I, config.n_boards, config.pivot_spacing_m,
                                      headings=headings, strict=False)
+    # the same robot with the servos' magnets beside the base: boards 0 and 1 read a turning 15 and 5 uT
+    stray = ForeignRobot(config, seed=1, stray_T=(15e-6, 5e-6))
+    out["stray"] = calibrate_window(stray.records(), model, I, config.n_boards, config.pivot_spacing_m, strict=False)
     return out
 
 
@@ -87,3 +92,13 @@ def test_the_origins_drift_with_their_boards_travel_and_the_fit_follows(fits, co
         assert a["rms_deg"] < 1.3 * b["rms_deg"] + 0.5, (a, b)
     drift = np.array([f.heading_drift_share for f in fits["hard_fit"].fits if f is not None])
     assert np.max(np.abs(drift)) > 0.002               # the fit did use the drift term
+
+
+def test_a_disturbed_base_leaves_the_earth_field_to_the_joints_that_read_it(fits, config):
+    """Boards 0 and 1 disturbed (a turning stray field, as the servos' magnets): joints 1 and 2 are fitted with
+    their origins (2.1 and 1.2 deg from the exact-origin fit), joints 3-9 still take the Earth field (<= 0.5 deg);
+    before, the whole chain fell back to fitted origins (up to 5.0 deg)."""
+    stray, ideal = fits["stray"], fits["ideal"]
+    assert stray.headings == "earth"
+    off = off_deg(stray, ideal, config)
+    assert np.max(off[2:]) < 1.0 and np.max(off[:2]) < 3.0, off
