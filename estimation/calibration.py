@@ -117,6 +117,10 @@ def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray
     return fit.A, fit.dpsi_rad, fit.rms_rad
 
 
+#: the heading offset's starting points: the best of a 10 deg grid (by the residual there), each refined
+START_OFFSETS = 2
+
+
 def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, *, W: np.ndarray | None = None,
                          A: np.ndarray | None = None, fit_heading: bool = False,
                          prior_A_rad: float = np.radians(5.0), loss: str = "soft_l1",
@@ -206,8 +210,10 @@ def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.
         return np.concatenate([r, *priors]) if priors else r
 
     starts = [np.zeros(n_A)]
-    if fit_heading:  # the offset is arbitrary: start from every 45 deg, keep the best
-        starts = [np.concatenate([starts[0], [d], [0.0] * fit_drift]) for d in np.radians(np.arange(-180, 180, 45))]
+    if fit_heading:  # the offset is arbitrary: start from the two best of a 10 deg grid of it, keep the best
+        at = [np.concatenate([starts[0], [d], [0.0] * fit_drift]) for d in np.radians(np.arange(-180, 180, 10))]
+        cost = [float(np.sum(residual(p) ** 2)) for p in at]
+        starts = [at[k] for k in np.argsort(cost)[:START_OFFSETS]]
     scale = np.radians(3.0)
     kw = {"method": "lm"} if loss == "linear" else {"method": "trf", "loss": loss, "f_scale": scale}
     best = min((least_squares(residual, p0, **kw) for p0 in starts), key=lambda sol: sol.cost)

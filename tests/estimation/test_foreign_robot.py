@@ -6,7 +6,7 @@ Measured (seed 1, the rig-trained default joint model):
 
 * the paper's shared-heading recipe fits A_i 0.5-35 deg off the same robot's fit with exact shared origins
   (joints 3-6 12-35 deg), the failure a review found on another program's recordings;
-* origins fitted per board with their drift (``headings="fit"``) bring that to 0.7-5.0 deg: about a vertical
+* origins fitted per board with their drift (``headings="fit"``) bring that to 0.5-5.0 deg: about a vertical
   parent, A_i's turn about the joint axis and the origin trade off and the window cannot tell them apart;
 * origins read off the Earth field by each board's magnetometer (``headings="earth"``, chosen by "auto")
   break that trade: A_i then lies 0.04-0.5 deg from the exact-origin fit, every joint;
