@@ -58,6 +58,7 @@ class EarthHeadings:
         self._t: list[float] = []
         self._z: list[np.ndarray] = []            # exp(i (psi_b + az(B_W))) per frame, (n_boards,); 0 where unread
         self._magnitudes: list[np.ndarray] = []   # NaN where unread
+        self._cache: tuple | None = None           # (frames, times, running phasor sums) for headings_at
 
     @property
     def frames(self) -> int:
@@ -86,14 +87,20 @@ class EarthHeadings:
         self._z.append(np.where(read & (mag > 0), np.exp(1j * az), 0.0))
         self._magnitudes.append(mag)
 
+    def _sums(self) -> tuple[np.ndarray, np.ndarray]:
+        """Frame times and the running sums of the phasors (frames + 1, n_boards), built once per new frame."""
+        if self._cache is None or self._cache[0] != len(self._t):
+            Z = np.array(self._z)
+            self._cache = (len(self._t), np.array(self._t), np.vstack([np.zeros(self.n, dtype=complex), np.cumsum(Z, axis=0)]))
+        return self._cache[1], self._cache[2]
+
     def headings_at(self, t_s) -> np.ndarray:
         """(len(t_s), n_boards) each board's psi_b + az(B_W) at each time (rad): the mean phasor of its frames within
         SMOOTHING_S / 2 of it (the nearest frame where none is; NaN where the board read nothing there)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if not self._t:
             return np.full((len(t), self.n), np.nan)
-        tt, Z = np.array(self._t), np.array(self._z)
-        c = np.vstack([np.zeros(self.n, dtype=complex), np.cumsum(Z, axis=0)])
+        tt, c = self._sums()
         lo = np.searchsorted(tt, t - SMOOTHING_S / 2, side="left")
         hi = np.searchsorted(tt, t + SMOOTHING_S / 2, side="right")
         near = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)

@@ -30,7 +30,7 @@ from tdcr.estimation.joint_data import JointDataset
 from tdcr.estimation.observers import VARIANTS, make_observer
 from tdcr.estimation.training import train_joint_model
 from tdcr.experiments.metrics import align, drift_mm_per_50s, fix_errors_deg, magnetic_errors, score
-from tdcr.experiments.reference import PAPER_FLOOR_MM, mocap_reference, seen_estimates, seen_fixes
+from tdcr.experiments.reference import PAPER_FLOOR_MM, mocap_reference
 from tdcr.experiments.sim_robot import sim_calibration
 from tdcr.plants.measurements import GroundTruth
 from tdcr.plants.robot import RobotConfig
@@ -213,7 +213,7 @@ def run(*, trials: int = 5, seed: int = 0, seconds: float = 20.0, init_s: float 
                     est, fixes = observe(v, config, model, calibration, records, init_s)
                     sides = [("truth", truth, per, (est, fixes))]
                     if ref.floor is not None:   # a take that lost the tip throughout scores nothing
-                        seen = (seen_estimates(est, ref.truth), seen_fixes(fixes, ref.truth))
+                        seen = (ref.coverage.keep(est), ref.coverage.keep(fixes, time_of=lambda f: f[0]))
                         if seen[0]:
                             sides.append(("mocap", ref.truth, per_ref, seen))
                     for against, tr, table, (e, f) in sides:

@@ -59,7 +59,7 @@ def _against_mocap(trace, truths: list, env, config: RobotConfig, seed: int, tar
     import tempfile
 
     from tdcr.experiments.metrics import DEFAULT_OFFSETS_S
-    from tdcr.experiments.reference import mocap_reference, where_seen
+    from tdcr.experiments.reference import mocap_reference
 
     with tempfile.TemporaryDirectory(prefix="tdcr-mocap-") as scratch:
         folder = out_path.parent if out_path is not None else Path(scratch)
@@ -71,7 +71,7 @@ def _against_mocap(trace, truths: list, env, config: RobotConfig, seed: int, tar
                          f"{ref.reconstruction.frames}: it lost the tip throughout")
     t_ref = np.array([g.t_s for g in ref.truth]) - env.t0_s
     h_ref = np.array([g.tip_height_m(L) for g in ref.truth])
-    seen = where_seen(trace.t_s + env.t0_s, ref.truth)
+    seen = ref.coverage(trace.t_s + env.t0_s)
     if np.sum(seen) < 3:
         raise ValueError("height hold: the simulated reference saw the tip at fewer than 3 control steps")
     cost = [np.mean((np.interp(trace.t_s[seen] + dt, t_ref, h_ref) - trace.h_est_m[seen]) ** 2) for dt in DEFAULT_OFFSETS_S]

@@ -33,6 +33,7 @@ class Reference:
     csv_path: Path
     map_path: Path
     floor: Scores | None        # None when the take kept too few frames to score (the tip lost throughout)
+    coverage: "Coverage | None"  # where it saw the robot (None with the floor)
 
 
 def trial_marker_map(config: RobotConfig, planar: bool) -> MarkerMap:
@@ -61,9 +62,9 @@ def mocap_reference(truth: list[GroundTruth], config: RobotConfig, *, planar: bo
     ref = [g for g in ref if g.t_s >= from_s]
     scored = [g for g in truth if g.t_s >= from_s]
     if len(ref) < 2:
-        return Reference(ref, rec, csv_path, map_path, None)
+        return Reference(ref, rec, csv_path, map_path, None, None)
     floor = score(reference_estimates(ref, config.pivot_spacing_m), scored)
-    return Reference(ref, rec, csv_path, map_path, floor)
+    return Reference(ref, rec, csv_path, map_path, floor, Coverage(ref))
 
 
 class Coverage:
@@ -84,6 +85,13 @@ class Coverage:
         self.gap_start, self.gap_end = t_ref[k], t_ref[k + 1]
         self.lo, self.hi = float(np.min(offsets_s)), float(np.max(offsets_s))
 
+    def keep(self, items: list, time_of=lambda item: item.t_s) -> list:
+        """The items (estimates, or fixes with ``time_of=lambda f: f[0]``) at whose times the reference saw the
+        robot."""
+        if not items:
+            return []
+        return [x for x, k in zip(items, self(np.array([time_of(x) for x in items]))) if k]
+
     def __call__(self, t_s) -> np.ndarray:
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         lo, hi = t + self.lo, t + self.hi
@@ -98,19 +106,3 @@ class Coverage:
 def where_seen(t_s, reference: list[GroundTruth], **kw) -> np.ndarray:
     """(T,) :class:`Coverage` of ``reference`` at times t_s."""
     return Coverage(reference, **kw)(t_s)
-
-
-def seen_estimates(estimates: list, reference: list[GroundTruth]) -> list:
-    """The estimates at which the reference saw the robot (:func:`where_seen`)."""
-    if not estimates:
-        return []
-    keep = where_seen(np.array([e.t_s for e in estimates]), reference)
-    return [e for e, k in zip(estimates, keep) if k]
-
-
-def seen_fixes(fixes: list, reference: list[GroundTruth]) -> list:
-    """The magnetic fixes (t_s, joint, u_m) at which the reference saw the robot."""
-    if not fixes:
-        return []
-    keep = where_seen(np.array([f[0] for f in fixes]), reference)
-    return [f for f, k in zip(fixes, keep) if k]
