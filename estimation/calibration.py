@@ -109,9 +109,18 @@ class AlignmentFit:
         return float(np.degrees(np.max(self.param_std_rad))) if len(self.param_std_rad) else 0.0
 
 
+#: the prior on A_i's size where the heading offsets are known (shared or read off the Earth field): two
+#: boards' mounting (3 deg of yaw and 1 deg of tilt each) and the rig's own offset add up to ~7 deg; the prior
+#: only holds the part of A_i a window hardly sees (the turn about a joint that barely bends)
+PRIOR_A_RAD = np.radians(10.0)
+#: the prior where A_i and the offset are fitted together: about a vertical parent a turn of the receiver
+#: about its axis and the offset move a fix alike, and the prior gives that part to the offset
+PRIOR_A_WITH_OFFSET_RAD = np.radians(5.0)
+
+
 def fit_alignment(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, *, W: np.ndarray | None = None,
                   A: np.ndarray | None = None, fit_heading: bool = False,
-                  prior_A_rad: float = np.radians(5.0)) -> tuple[np.ndarray, float, float]:
+                  prior_A_rad: float | None = None) -> tuple[np.ndarray, float, float]:
     """A_i, dpsi and the RMS angle (rad) of :func:`fit_alignment_report` (its conditioning dropped)."""
     fit = fit_alignment_report(model, dB_S, Q_parent, u_q, W=W, A=A, fit_heading=fit_heading, prior_A_rad=prior_A_rad)
     return fit.A, fit.dpsi_rad, fit.rms_rad
@@ -123,7 +132,7 @@ START_OFFSETS = 2
 
 def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.ndarray, *, W: np.ndarray | None = None,
                          A: np.ndarray | None = None, fit_heading: bool = False,
-                         prior_A_rad: float = np.radians(5.0), loss: str = "soft_l1",
+                         prior_A_rad: float | None = None, loss: str = "soft_l1",
                          travel_rad: np.ndarray | None = None, known_dpsi_rad: np.ndarray | None = None,
                          prior_drift: float = 0.01) -> AlignmentFit:
     """A_i and/or the heading-origin offset psi_i - psi_{i-1} from one joint's initialization-window pulses.
@@ -140,10 +149,12 @@ def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.
       Observable whenever the child is tilted: the offset turns u_i^q about world z.
     * ``A`` None, ``fit_heading`` True: both. About a vertical parent (the base) a turn of
       the receiver about its axis and a heading offset move the fix alike; the
-      prior |A| ~ ``prior_A_rad`` (mounting errors are small) gives that part to the offset.
+      prior |A| ~ ``prior_A_rad`` (mounting errors are small; PRIOR_A_WITH_OFFSET_RAD, 5 deg, by default) gives
+      that part to the offset.
 
     Whenever A is fitted the prior holds it where the window cannot see it: a joint that hardly bends
-    in the window leaves A's turn about its axis to the prior (a few degrees), not to the noise.
+    in the window leaves A's turn about its axis to the prior (PRIOR_A_RAD, 10 deg, by default where the
+    offset is known), not to the noise.
 
     Parameters
     ----------
@@ -181,6 +192,8 @@ def fit_alignment_report(model, dB_S: np.ndarray, Q_parent: np.ndarray, u_q: np.
     if travel.shape != (len(x),) or known.shape != (len(x),):
         raise ValueError(f"alignment: expected one travel and one known offset per pulse ({len(x)}), got "
                          f"{travel.shape} and {known.shape}")
+    if prior_A_rad is None:
+        prior_A_rad = PRIOR_A_WITH_OFFSET_RAD if (fit_A and fit_heading) else PRIOR_A_RAD
     # the priors weigh |A| and |d| against the angular residuals (a few degrees each)
     prior_weight = np.radians(3.0) / prior_A_rad
     drift_weight = np.radians(3.0) / prior_drift

@@ -55,6 +55,29 @@ def joint_bends_rad(directions: np.ndarray) -> np.ndarray:
     return angle_between(u, np.vstack([E_AXIS, u[:-1]]))
 
 
+def joint_twists_rad(q_xyzw: np.ndarray, q0_xyzw: np.ndarray, headings_rad: np.ndarray | None = None,
+                     headings0_rad: np.ndarray | None = None) -> np.ndarray:
+    """(N,) each joint's twist since the straight reference: its child board's turn about its own hanging axis
+    relative to its parent, rad in (-pi, pi].
+
+    With G_i = Rz(-psi_i) R(q_i) (heading origins psi removed) and G_i^0 the same at q^0 (with the origins
+    ``headings0_rad`` it had then, when they have drifted since; ``headings_rad`` if not given), the child's rotation
+    relative to its parent since the reference is D_i = (G_{i-1}^0T G_i^0)^T (G_{i-1}^T G_i), in the child's
+    frame; its twist is the swing-twist angle of D_i about the child's axis there, R(q_i^0)^T e. A hinge pair
+    Rx(a) Ry(b) twists by 2 atan2(sin(a/2) sin(b/2), cos(a/2) cos(b/2)), about a b / 2; a no-twist swing by 0.
+    """
+    q, q0 = np.asarray(q_xyzw, dtype=float), np.asarray(q0_xyzw, dtype=float)
+    psi = np.zeros(len(q)) if headings_rad is None else np.asarray(headings_rad, dtype=float)
+    psi0 = psi if headings0_rad is None else np.asarray(headings0_rad, dtype=float)
+    z = np.array([0.0, 0.0, 1.0])
+    G = Rotation.from_rotvec(np.outer(-psi, z)) * Rotation.from_quat(q)
+    G0 = Rotation.from_rotvec(np.outer(-psi0, z)) * Rotation.from_quat(q0)
+    D = (G0[:-1].inv() * G0[1:]).inv() * (G[:-1].inv() * G[1:])
+    axis = Rotation.from_quat(q0[1:]).inv().apply(E_AXIS)
+    d = D.as_quat()
+    return np.angle(np.exp(2j * np.arctan2(np.sum(d[:, :3] * axis, axis=1), d[:, 3])))
+
+
 def mean_rotation(quats_xyzw: np.ndarray) -> np.ndarray:
     """Chordal mean of rotations sampled over time, (t, n, 4) -> (n, 4) (for q^0 capture)."""
     return np.array([Rotation.from_quat(quats_xyzw[:, b]).mean().as_quat() for b in range(quats_xyzw.shape[1])])

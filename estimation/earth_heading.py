@@ -145,3 +145,64 @@ class EarthHeadings:
             share = np.abs(mag / np.nanmedian(mag) - 1.0)
         ok = (read >= 10) & np.isfinite(share) & (share < MAX_MAGNITUDE_SHARE) & (self.scatter_rad() < MAX_SCATTER_RAD)
         return ok & (mag > 0)
+
+
+class HeadingDrift:
+    """Each board's heading drift since a reference, read off the Earth field as it goes, in constant memory.
+
+    After the window, a board's origin psi_i keeps drifting with its travel. Its heading phasor
+    exp(i (psi_i + az(B_W))), averaged exponentially over SMOOTHING_S, turns by exactly that drift; boards
+    whose field was not :meth:`EarthHeadings.usable` read 0.
+
+    Parameters
+    ----------
+    earth : the window's :class:`EarthHeadings` (its iron corrections, which boards are usable and the
+        reference: each board's heading where the window ended); with no window read (a calibration's
+        origins of the same power-up) no board is used
+
+    Attributes
+    ----------
+    window_drift_rad : (n_boards,) each board's drift over the window, from its start (where q^0 was
+        captured) to its end (0 where not usable, or with no window)
+    measured : (n_boards,) whether a board's origin is followed from q^0's capture on (usable, and the window
+        read here): its drift since then is ``window_drift_rad + drift_rad()``
+    """
+
+    def __init__(self, earth: EarthHeadings) -> None:
+        self.W, self.h, self.n = earth.W, earth.h, earth.n
+        # with no window read here nothing says which boards read an undisturbed field: none is used
+        self.use = earth.usable() if earth.frames else np.zeros(earth.n, dtype=bool)
+        ref = earth.headings_at([earth.last_t_s - SMOOTHING_S / 2])[0] if earth.frames else np.full(earth.n, np.nan)
+        if earth.frames:
+            self.use &= np.isfinite(ref)
+        self._ref = np.where(np.isfinite(ref), np.exp(1j * np.nan_to_num(ref)), 0.0)
+        start = earth.headings_at([earth.first_t_s + SMOOTHING_S / 2])[0] if earth.frames else np.zeros(earth.n)
+        self.measured = self.use & (earth.frames > 0)
+        self.window_drift_rad = np.where(self.use & np.isfinite(start) & np.isfinite(ref),
+                                         np.angle(np.exp(1j * (np.nan_to_num(ref) - np.nan_to_num(start)))), 0.0)
+        self._z = self._ref.copy()
+        self._t: float | None = None
+
+    def update(self, t_s: float, q_xyzw: np.ndarray, mag_S: np.ndarray) -> None:
+        """One attitude frame (coil off)."""
+        m = np.einsum("nij,nj->ni", self.W, np.asarray(mag_S, dtype=float) - self.h)
+        q = np.asarray(q_xyzw, dtype=float)
+        read = self.use & np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(q), axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
+        if not np.any(read):
+            return
+        az, _ = horizontal_azimuth_rad(q[read], m[read])
+        z = np.exp(1j * az)
+        first = self._ref[read] == 0                      # no reference yet: this frame is it
+        ref = self._ref[read]
+        ref[first] = z[first]
+        self._ref[read] = ref
+        a = 1.0 if self._t is None else 1.0 - np.exp(-max(t_s - self._t, 0.0) / SMOOTHING_S)
+        zz = self._z[read]
+        zz = np.where(zz == 0, z, zz + a * (z - zz))
+        self._z[read] = zz
+        self._t = float(t_s)
+
+    def drift_rad(self) -> np.ndarray:
+        """(n_boards,) each board's heading drift since the reference (rad, wrapped; 0 where not read)."""
+        ok = self.use & (self._z != 0) & (self._ref != 0)
+        return np.where(ok, np.angle(self._z * np.conj(np.where(ok, self._ref, 1.0))), 0.0)

@@ -30,14 +30,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tdcr.estimation.calibration import AlignmentFit, about_z, alignment_rms, fit_alignment_report
-from tdcr.estimation.chain import backbone_points, tip_height_m
+from tdcr.estimation.chain import backbone_points, joint_bends_rad, joint_twists_rad, tip_height_m
 from tdcr.estimation.coil_field import CoilFieldExtractor, CoilPulse
 from tdcr.estimation.compression import smoothed_current
 from tdcr.estimation.eskf import SegmentFilterBank
 from tdcr.estimation.estimate import Estimate, Health
 from tdcr.estimation.joint_model import JointModel
 from tdcr.estimation.quaternion import QuaternionObserver
-from tdcr.estimation.earth_heading import SMOOTHING_S, EarthHeadings
+from tdcr.estimation.earth_heading import SMOOTHING_S, EarthHeadings, HeadingDrift
 from tdcr.plants.measurements import AttitudeFrame, Record, SpoolState
 
 #: defaults: sigma_m about the joint model's magnetic error on the robot (a few degrees);
@@ -65,6 +65,20 @@ P0_RAD2 = np.radians(0.5) ** 2
 GATE_CAP_MARGIN_RAD = np.radians(3.0)
 GATE_CHI2 = 13.8
 GATE_RELEASE = 3
+#: the joint model assumes joints that do not twist (paper, Joint Model and Training): a receiver turned about
+#: its axis also moves its off-axis magnetometer (3.6 mm from the axis) in the coil's field, which no turn of
+#: the measured field undoes. A fix is refused while the chain measures its joint twisted
+#: (:func:`estimation.chain.joint_twists_rad`) by more than a universal joint's own twist at its bend b,
+#: about b^2 / 4 (the rig's hinge pairs: 2 atan2(sin(a/2) sin(c/2), cos(a/2) cos(c/2)) for hinge angles a
+#: and c, at most b^2 / 4 on the diagonal; 3.4 deg at a 28 deg cap), plus GATE_TWIST_RAD for the chain's
+#: relative heading noise (~1 deg) and the rig's own mounting. The
+#: boards' heading drift would read as twist (a fix sees a direction, not a turn about it, so it cannot
+#: correct that drift): it is taken off with each board's Earth-field heading
+#: (:class:`estimation.earth_heading.HeadingDrift`); where one of a joint's boards does not read an
+#: undisturbed Earth field (or the observer had no window of its own) its twist is taken beyond its own slow
+#: trend, an exponential mean over TWIST_TREND_S.
+GATE_TWIST_RAD = np.radians(3.0)
+TWIST_TREND_S = 30.0
 
 
 def _bic(fits: list, common: list[int]) -> float:
@@ -131,8 +145,9 @@ class FusedObserver:
     hard_iron_T : per-board hard-iron offsets (n_boards, 3), with ``iron``, for the Earth field's headings
     on_fix : called with (t_s, joint 0..N-1, u_m (3,)) for every magnetic fix applied; ``fixes`` keeps
         only the latest FIX_HISTORY of them and ``fix_count`` counts them all
-    gate : refuse fixes past the joint model's training cap (``training_cap_rad`` in its metadata) and fixes
-        whose innovation is beyond GATE_CHI2 (``fixes_gated`` counts each); False takes every fix
+    gate : refuse fixes past the joint model's training cap (``training_cap_rad`` in its metadata), fixes
+        whose innovation is beyond GATE_CHI2 and fixes of a joint the chain measures twisted (GATE_TWIST_RAD;
+        ``fixes_gated`` counts each); False takes every fix
     q0_xyzw, heading_origins_rad : a calibration's q^0 and heading origins of the same power-up (both with
         ``alignment``): the chain is referenced at once and fixes apply from the first frame
     p0_rad2 : the filter's initial variance (a calibration's measure of it)
@@ -233,13 +248,16 @@ class FusedObserver:
         self._current_A: np.ndarray | None = None
         self._travel = np.zeros(self.n_boards)        # each board's accumulated angular travel (rad), from its quaternions
         self.earth = EarthHeadings(self.n_boards, self.iron, self.hard_iron_T)   # the origins from the Earth field
+        self._drift: HeadingDrift | None = None   # after the window: each origin's drift, from the Earth field
         self._q_prev: np.ndarray | None = None
         self.heading_drift_per_rad = np.zeros(self.n_boards)
         #: the latest magnetic fixes applied: (t_s, joint 0..N-1, u_m (3,)) in the observer's world
         self.fixes: deque[tuple[float, int, np.ndarray]] = deque(maxlen=FIX_HISTORY)
         self.fix_count = 0
-        self.fixes_gated = {"training_cap": 0, "innovation": 0}
+        self.fixes_gated = {"training_cap": 0, "innovation": 0, "twist": 0}
         self._gated_run = np.zeros(n, dtype=int)
+        self._twist_trend = np.zeros(n)              # each joint's slow twist (rad), from 0 at the reference
+        self._twist_t = np.full(n, np.nan)
         self._bad_field = np.zeros(n, dtype=bool)
 
     # --- magnetic fixes ---------------------------------------------------
@@ -271,7 +289,7 @@ class FusedObserver:
         if not np.all(np.isfinite(u_m)):  # a field the model cannot turn into a direction is no fix
             self._bad_field[i - 1] = True
             return
-        if self.gate and not self._passes_gates(i - 1, v, u_q, u_m):
+        if self.gate and not self._passes_gates(i - 1, v, u_q, u_m, pulse.t_s):
             return
         self.filters.update(i - 1, u_q, u_m)
         self._fix_t[i - 1] = pulse.t_s
@@ -281,8 +299,29 @@ class FusedObserver:
         if self.on_fix is not None:
             self.on_fix(fix)
 
-    def _passes_gates(self, j: int, v_parent: np.ndarray, u_q: np.ndarray, u_m: np.ndarray) -> bool:
-        """The training-cap and innovation gates for a fix of joint j (0-based); counts what they refuse."""
+    def _twist_rad(self, j: int, t_s: float) -> float:
+        """|twist| of joint j (0-based) now, rad. Where both its boards' heading origins are followed on the Earth
+        field (:class:`HeadingDrift`: now, and where q^0 was captured) that is the twist; where one is not, its
+        drift would read as twist, and the twist is taken beyond its own trend (an exponential mean over
+        TWIST_TREND_S)."""
+        q = self.chain.last_quaternions
+        psi, psi0 = self.heading[j:j + 2], self.heading[j:j + 2]
+        if self._drift is not None:
+            psi, psi0 = psi + self._drift.drift_rad()[j:j + 2], psi0 - self._drift.window_drift_rad[j:j + 2]
+        twist = float(joint_twists_rad(q[j:j + 2], self.chain.q0[j:j + 2], psi, psi0)[0])
+        if self._drift is not None and np.all(self._drift.measured[j:j + 2]):
+            return abs(twist)
+        dt = 0.0 if np.isnan(self._twist_t[j]) else max(t_s - self._twist_t[j], 0.0)
+        self._twist_trend[j] += (1.0 - np.exp(-dt / TWIST_TREND_S)) * (twist - self._twist_trend[j])
+        self._twist_t[j] = t_s
+        return abs(float(np.angle(np.exp(1j * (twist - self._twist_trend[j])))))
+
+    def _passes_gates(self, j: int, v_parent: np.ndarray, u_q: np.ndarray, u_m: np.ndarray, t_s: float) -> bool:
+        """The training-cap, twist and innovation gates for a fix of joint j (0-based); counts what they refuse."""
+        bend = float(joint_bends_rad(self._u_q)[j])
+        if self._twist_rad(j, t_s) > bend**2 / 4.0 + GATE_TWIST_RAD:
+            self.fixes_gated["twist"] += 1
+            return False
         if self.training_cap_rad is not None:
             bend = float(np.arccos(np.clip(-v_parent[2] / np.linalg.norm(v_parent), -1.0, 1.0)))
             if bend > self.training_cap_rad + GATE_CAP_MARGIN_RAD:
@@ -407,6 +446,10 @@ class FusedObserver:
         q = self.chain.last_quaternions
         if not self._aligned:
             self.earth.update(record.t_s, record.quat_xyzw, record.mag_S)
+        elif self.gate:
+            if self._drift is None:
+                self._drift = HeadingDrift(self.earth)
+            self._drift.update(record.t_s, record.quat_xyzw, record.mag_S)
         if q is not None:
             if self._q_prev is not None and not self._aligned:
                 self._travel += (Rotation.from_quat(self._q_prev).inv() * Rotation.from_quat(q)).magnitude()

@@ -37,6 +37,9 @@ WINDOW_S = 46.0
 LOADED_S = 48.0
 #: bump when the sessions or their processing change, so that cached files are remade
 SESSIONS_VERSION = 4
+#: bump when the calibration's fit changes (the sessions stay), so that calibrations and what was identified
+#: with them are remade (2: A_i's prior 10 deg where the heading offsets are known)
+CALIBRATION_VERSION = 2
 
 
 def _weights_digest(model: JointModel) -> str:
@@ -46,7 +49,7 @@ def _weights_digest(model: JointModel) -> str:
 def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60, seed: int = 0,
                     use_cache: bool = True) -> JointModel:
     """A joint model trained on the simulated rig of this robot (3 sessions, one held out)."""
-    path = cached_file("joint_model", config.to_toml(), poses, epochs, seed, 2)  # 2: with its training cap
+    path = cached_file("joint_model", config.to_toml(), poses, epochs, seed, 3)  # 3: every rig session spans the cap
     if use_cache and path.exists():
         return JointModel.load(path)
     try:
@@ -89,7 +92,8 @@ def session_recordings(config: RobotConfig, robot: int, *, use_cache: bool = Tru
 
 def sim_calibration(config: RobotConfig, model: JointModel, *, robot: int, use_cache: bool = True) -> RobotCalibration:
     """Robot ``robot``'s calibration: ``tdcr calibrate``'s function on its simulated sessions."""
-    path = cached_file("calibration", config.to_toml(), _weights_digest(model), robot, SESSIONS_VERSION)
+    path = cached_file("calibration", config.to_toml(), _weights_digest(model), robot, SESSIONS_VERSION,
+                       CALIBRATION_VERSION)
     if use_cache and path.exists():
         return RobotCalibration.load(path, config.n_boards)
     from tdcr.experiments.calibrate import run
@@ -120,7 +124,7 @@ def excitation_records(config: RobotConfig, model: JointModel, calibration, *, r
 
 
 def _model_path(kind: str, config: RobotConfig, model: JointModel, robot: int, tendon: int):
-    return cached_file(kind, config.to_toml(), _weights_digest(model), robot, tendon, SESSIONS_VERSION, 1)
+    return cached_file(kind, config.to_toml(), _weights_digest(model), robot, tendon, SESSIONS_VERSION, CALIBRATION_VERSION, 1)
 
 
 def _identified_models(config: RobotConfig, robot: int, tendon: int, model: JointModel | None,

@@ -84,6 +84,7 @@ def collect(config: RobotConfig, n_poses: int, n_sessions: int, seed: int, *,
     current = pulse_current_A(config, field)
     s, real = config.sensors, config.realism
     u = sample_cap(n_poses, lam, rng)
+    u = u[rng.permutation(n_poses)]   # sample_cap returns them cell by cell (by colatitude): every session spans the cap
     session = np.sort(rng.integers(0, n_sessions, n_poses))
     session[:n_sessions] = np.arange(n_sessions)
     session.sort()

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tdcr.estimation.chain import E_AXIS, backbone_points, mean_rotation, quaternion_directions, relative_rotations, tip_height_m
+from tdcr.estimation.chain import (E_AXIS, backbone_points, joint_twists_rad, mean_rotation, quaternion_directions,
+                                  relative_rotations, tip_height_m)
 
 L = 0.029
 
@@ -59,3 +60,38 @@ def test_mean_rotation_of_a_still_window():
     noisy = np.stack([(Rotation.from_rotvec(rng.normal(0, 1e-3, (3, 3))) * base).as_quat() for _ in range(200)])
     m = Rotation.from_quat(mean_rotation(noisy))
     assert np.degrees((m * base.inv()).magnitude()).max() < 0.02
+
+
+def board_quaternions(joints: Rotation, mounts: Rotation, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(q, q^0) of boards 0..N on a chain whose joint i turns body i by ``joints[i-1]`` in body i-1's frame:
+    board i reports Rz(psi_i) B_i M_i (its own heading origin, its mount M_i); at q^0 the chain hangs straight."""
+    B = [Rotation.identity()]
+    for j in range(len(joints)):
+        B.append(B[-1] * joints[j])
+    Rz = Rotation.from_euler("z", np.asarray(psi)[:, None])
+    return (Rz * Rotation.concatenate(B) * mounts).as_quat(), (Rz * mounts).as_quat()
+
+
+def test_joint_twists_are_the_turn_about_the_childs_own_axis():
+    """A swing then a turn tau about the child's axis (-z) reads tau; a hinge pair Rx(a) Ry(b) its own
+    2 atan2(sin(a/2) sin(b/2), cos(a/2) cos(b/2)) about +z; whatever the boards' mounts and heading origins
+    (removed), and a heading origin left in one board reads as that board's turn when the chain hangs straight."""
+    rng = np.random.default_rng(4)
+    n = 6
+    mounts = Rotation.from_rotvec(rng.normal(0, np.radians(4.0), (n + 1, 3)))
+    psi = rng.uniform(-np.pi, np.pi, n + 1)
+    tau = np.radians(rng.uniform(-25, 25, n))
+    az = rng.uniform(-np.pi, np.pi, n)
+    swings = Rotation.from_rotvec(np.radians(rng.uniform(5, 30, n))[:, None] * np.column_stack([np.cos(az), np.sin(az), 0 * az]))
+    q, q0 = board_quaternions(swings * Rotation.from_rotvec(np.outer(tau, E_AXIS)), mounts, psi)
+    np.testing.assert_allclose(joint_twists_rad(q, q0, psi), tau, atol=1e-9)
+    np.testing.assert_allclose(joint_twists_rad(*board_quaternions(swings, mounts, psi), psi), 0.0, atol=1e-9)
+    a, b = np.radians(rng.uniform(-20, 20, n)), np.radians(rng.uniform(-20, 20, n))
+    q, q0 = board_quaternions(Rotation.from_euler("XY", np.column_stack([a, b])), mounts, psi)
+    hinge = -2 * np.arctan2(np.sin(a / 2) * np.sin(b / 2), np.cos(a / 2) * np.cos(b / 2))   # about e = -z
+    np.testing.assert_allclose(joint_twists_rad(q, q0, psi), hinge, atol=1e-9)
+    assert np.max(np.abs(hinge)) > np.radians(1.0)          # the hinge pair's twist is there to be seen
+    # straight, board 3's origin 7 deg off what is removed: joints 3 and 4 read it, with opposite signs
+    q, q0 = board_quaternions(Rotation.identity(n), mounts, psi)
+    q_off = (Rotation.from_euler("z", np.radians(7.0) * (np.arange(n + 1) == 3)[:, None]) * Rotation.from_quat(q)).as_quat()
+    np.testing.assert_allclose(np.degrees(joint_twists_rad(q_off, q0, psi)), [0, 0, -7, 7, 0, 0], atol=1e-9)

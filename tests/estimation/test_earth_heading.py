@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tdcr.estimation.earth_heading import EarthHeadings
+from tdcr.estimation.earth_heading import EarthHeadings, HeadingDrift
 
 B_W = 50e-6 * np.array([np.cos(np.radians(64.0)), 0.0, -np.sin(np.radians(64.0))])   # a 64 deg dip
 
@@ -144,3 +144,40 @@ def test_the_fused_observer_refuses_earth_headings_it_cannot_read_naming_the_boa
     every_other = set(range(0, n, 2))
     with pytest.raises(ValueError, match=r"board\(s\) " + ", ".join(map(str, sorted(every_other))) + " "):
         window(every_other)
+
+
+def test_heading_drift_follows_each_origin_after_the_window_in_constant_memory():
+    """A window's EarthHeadings, then HeadingDrift over the frames after it: each board's drift since the window's
+    end comes back to within the exponential mean's lag (SMOOTHING_S on a 1 deg/s drift: ~2 deg), and its drift
+    over the window (start to end, 2 s means) exactly; a board whose field is disturbed reads 0."""
+    frames, W, h = boards(seconds=40.0)
+    window, after = frames[:320], frames[320:]                     # 20 s of window at 16 Hz
+    eh = EarthHeadings(4, W, h)
+    for tk, q, m, _, _ in window:
+        eh.update(tk, q, m)
+    drift = HeadingDrift(eh)
+    assert np.all(drift.measured) and np.allclose(drift.drift_rad(), 0.0, atol=1e-12)
+    rates = np.array([0.0, 0.5, -0.3, 1.0])
+    # over the window: from its first 2 s to its last 2 s (centres 1 s in from each end), psi_i itself drifts
+    span = (window[-1][0] - 1.0) - (window[0][0] + 1.0)
+    np.testing.assert_allclose(np.degrees(drift.window_drift_rad), rates * span, atol=0.05)
+    seen = []
+    for tk, q, m, _, _ in after:
+        drift.update(tk, q, m)
+        seen.append(np.degrees(drift.drift_rad()))
+    seen = np.array(seen)
+    # psi_i drifted by rate * (t - end) since the reference (1 s before the window's end): the mean lags by ~2 s
+    lag_s = (np.array([f[0] for f in after]) - (window[-1][0] - 1.0))[:, None] * rates - seen
+    assert np.all(np.abs(lag_s[-100:] - 2.0 * rates) < 0.3), lag_s[-1]
+    assert len(vars(drift)) < 12                                   # no per-frame history
+    # a field turning beside board 2 (a magnet near it): not usable, so its drift is not read
+    disturbed = [(tk, q, m + (np.arange(4) == 2)[:, None] * 40e-6 * np.array(
+        [np.cos(tk), np.sin(tk), 0.0]), a, b) for tk, q, m, a, b in window]
+    eh2 = EarthHeadings(4, W, h)
+    for tk, q, m, _, _ in disturbed:
+        eh2.update(tk, q, m)
+    d2 = HeadingDrift(eh2)
+    assert not d2.measured[2] and d2.window_drift_rad[2] == 0.0
+    for tk, q, m, _, _ in after:
+        d2.update(tk, q, m)
+    assert d2.drift_rad()[2] == 0.0 and abs(np.degrees(d2.drift_rad()[3]) - seen[-1][3]) < 1e-9

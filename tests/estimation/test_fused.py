@@ -23,16 +23,23 @@ def minute(config):
     sc = scenarios.build("3d-curl", config, 3)
     plant = sc.make_plant(config, 3)
     rng = np.random.default_rng(0)
-    iron = np.array([fit_ellipsoid(rotation_samples(config, plant.spread, b, 300, rng), config.sensors.earth_field_T).W
-                     for b in range(config.n_boards)])
+    fits = [fit_ellipsoid(rotation_samples(config, plant.spread, b, 300, rng), config.sensors.earth_field_T)
+            for b in range(config.n_boards)]
+    iron = np.array([f.W for f in fits])
     records = [r for frame in sc.frames(plant, 60.0) for r in frame]
+    # the hard iron too, as a calibration gives it: the observer then follows each board's heading on the Earth field
+    HARD_IRON["T"] = np.array([f.hard_iron_T for f in fits])
     return model, iron, records
+
+
+#: the minute's boards' hard-iron offsets (filled by the ``minute`` fixture)
+HARD_IRON: dict = {}
 
 
 def test_fused_tracks_like_the_chain_in_a_short_trial_and_applies_fixes(config, minute):
     model, iron, records = minute
     truth = [r for r in records if isinstance(r, GroundTruth)]
-    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=45.0)
+    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, hard_iron_T=HARD_IRON["T"], init_s=45.0)
     est = [e for r in records if (e := fused.update(r)) is not None]
     chain = QuaternionObserver(config.n_boards, config.pivot_spacing_m)
     est_q = [e for r in records if (e := chain.update(r)) is not None]
@@ -107,7 +114,7 @@ def test_fixes_are_kept_in_a_bounded_window_and_streamed_out(config, minute, mon
     model, iron, records = minute
     monkeypatch.setattr(fused_module, "FIX_HISTORY", 5)
     streamed = []
-    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=45.0,
+    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, hard_iron_T=HARD_IRON["T"], init_s=45.0,
                           on_fix=streamed.append)
     for r in records:
         fused.update(r)
