@@ -147,62 +147,60 @@ class EarthHeadings:
         return ok & (mag > 0)
 
 
-class HeadingDrift:
-    """Each board's heading drift since a reference, read off the Earth field as it goes, in constant memory.
+#: a board whose field has not been read for this long after the window (a lost or failing magnetometer) is no
+#: longer followed: its drift since is unknown
+LOST_AFTER_S = 10.0
 
-    After the window, a board's origin psi_i keeps drifting with its travel. Its heading phasor
-    exp(i (psi_i + az(B_W))), averaged exponentially over SMOOTHING_S, turns by exactly that drift; boards
-    whose field was not :meth:`EarthHeadings.usable` read 0.
+
+class HeadingDrift:
+    """Each board's heading drift since the window, read off the Earth field as it goes, in constant memory.
+
+    After the window a board's origin psi_i keeps drifting with its travel. Its heading phasor
+    exp(i (psi_i + az(B_W))), averaged exponentially over SMOOTHING_S from the window's last 2 s mean,
+    turns by exactly that drift. Only boards whose window readings were :meth:`EarthHeadings.usable` are
+    followed, and only while they are read.
 
     Parameters
     ----------
-    earth : the window's :class:`EarthHeadings` (its iron corrections, which boards are usable and the
-        reference: each board's heading where the window ended); with no window read (a calibration's
-        origins of the same power-up) no board is used
+    earth : the window's :class:`EarthHeadings` (its iron corrections, which boards are usable, and each
+        board's heading at the window's start and end)
+    enabled : False follows no board (no window was read, or the boards' hard iron is unknown: a field read
+        without it can pass the usability checks and still misread the heading)
 
     Attributes
     ----------
-    window_drift_rad : (n_boards,) each board's drift over the window, from its start (where q^0 was
-        captured) to its end (0 where not usable, or with no window)
-    measured : (n_boards,) whether a board's origin is followed from q^0's capture on (usable, and the window
-        read here): its drift since then is ``window_drift_rad + drift_rad()``
+    window_drift_rad : (n_boards,) each board's drift over the window, from its first 2 s (where q^0 was
+        captured) to its last 2 s (0 where not followed)
+    measured : (n_boards,) whether a board's origin is followed from q^0's capture to its latest reading:
+        its drift since the capture is ``window_drift_rad + drift_rad()``
     """
 
-    def __init__(self, earth: EarthHeadings) -> None:
+    def __init__(self, earth: EarthHeadings, *, enabled: bool = True) -> None:
         self.W, self.h, self.n = earth.W, earth.h, earth.n
-        # with no window read here nothing says which boards read an undisturbed field: none is used
-        self.use = earth.usable() if earth.frames else np.zeros(earth.n, dtype=bool)
-        ref = earth.headings_at([earth.last_t_s - SMOOTHING_S / 2])[0] if earth.frames else np.full(earth.n, np.nan)
-        if earth.frames:
-            self.use &= np.isfinite(ref)
-        self._ref = np.where(np.isfinite(ref), np.exp(1j * np.nan_to_num(ref)), 0.0)
-        start = earth.headings_at([earth.first_t_s + SMOOTHING_S / 2])[0] if earth.frames else np.zeros(earth.n)
-        self.measured = self.use & (earth.frames > 0)
-        self.window_drift_rad = np.where(self.use & np.isfinite(start) & np.isfinite(ref),
-                                         np.angle(np.exp(1j * (np.nan_to_num(ref) - np.nan_to_num(start)))), 0.0)
+        on = enabled and earth.frames > 0
+        end = earth.headings_at([earth.last_t_s - SMOOTHING_S / 2])[0] if on else np.full(self.n, np.nan)
+        start = earth.headings_at([earth.first_t_s + SMOOTHING_S / 2])[0] if on else np.full(self.n, np.nan)
+        self.use = (earth.usable() if on else np.zeros(self.n, dtype=bool)) & np.isfinite(end) & np.isfinite(start)
+        self._ref = np.where(self.use, np.exp(1j * np.nan_to_num(end)), 0.0)
         self._z = self._ref.copy()
-        self._t: float | None = None
+        self.window_drift_rad = np.where(self.use, np.angle(np.exp(1j * (np.nan_to_num(end) - np.nan_to_num(start)))), 0.0)
+        self._seen = np.full(self.n, earth.last_t_s if on else np.nan)   # each board's latest reading
+        self.measured = self.use.copy()
 
     def update(self, t_s: float, q_xyzw: np.ndarray, mag_S: np.ndarray) -> None:
         """One attitude frame (coil off)."""
+        if not np.any(self.use):
+            return
         m = np.einsum("nij,nj->ni", self.W, np.asarray(mag_S, dtype=float) - self.h)
         q = np.asarray(q_xyzw, dtype=float)
         read = self.use & np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(q), axis=1) & (np.linalg.norm(q, axis=1) > 0.5)
-        if not np.any(read):
-            return
-        az, _ = horizontal_azimuth_rad(q[read], m[read])
-        z = np.exp(1j * az)
-        first = self._ref[read] == 0                      # no reference yet: this frame is it
-        ref = self._ref[read]
-        ref[first] = z[first]
-        self._ref[read] = ref
-        a = 1.0 if self._t is None else 1.0 - np.exp(-max(t_s - self._t, 0.0) / SMOOTHING_S)
-        zz = self._z[read]
-        zz = np.where(zz == 0, z, zz + a * (z - zz))
-        self._z[read] = zz
-        self._t = float(t_s)
+        if np.any(read):
+            az, _ = horizontal_azimuth_rad(q[read], m[read])
+            a = 1.0 - np.exp(-np.maximum(t_s - self._seen[read], 0.0) / SMOOTHING_S)
+            self._z[read] += a * (np.exp(1j * az) - self._z[read])
+            self._seen[read] = np.maximum(self._seen[read], t_s)
+        self.measured = self.use & (t_s - self._seen < LOST_AFTER_S)
 
     def drift_rad(self) -> np.ndarray:
-        """(n_boards,) each board's heading drift since the reference (rad, wrapped; 0 where not read)."""
-        ok = self.use & (self._z != 0) & (self._ref != 0)
-        return np.where(ok, np.angle(self._z * np.conj(np.where(ok, self._ref, 1.0))), 0.0)
+        """(n_boards,) each board's heading drift since the window's end (rad, wrapped; 0 where not followed)."""
+        return np.where(self.use, np.angle(self._z * np.conj(np.where(self.use, self._ref, 1.0))), 0.0)

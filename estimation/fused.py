@@ -256,7 +256,7 @@ class FusedObserver:
         self.fix_count = 0
         self.fixes_gated = {"training_cap": 0, "innovation": 0, "twist": 0}
         self._gated_run = np.zeros(n, dtype=int)
-        self._twist_trend = np.zeros(n)              # each joint's slow twist (rad), from 0 at the reference
+        self._twist_trend = np.ones(n, dtype=complex)    # each joint's slow twist as a phasor, from none at q^0
         self._twist_t = np.full(n, np.nan)
         self._bad_field = np.zeros(n, dtype=bool)
 
@@ -300,21 +300,29 @@ class FusedObserver:
             self.on_fix(fix)
 
     def _twist_rad(self, j: int, t_s: float) -> float:
-        """|twist| of joint j (0-based) now, rad. Where both its boards' heading origins are followed on the Earth
-        field (:class:`HeadingDrift`: now, and where q^0 was captured) that is the twist; where one is not, its
-        drift would read as twist, and the twist is taken beyond its own trend (an exponential mean over
-        TWIST_TREND_S)."""
+        """|twist| of joint j (0-based) now, rad.
+
+        Where both its boards' origins are followed on the Earth field (:class:`HeadingDrift`) each board's
+        origin now and where q^0 was captured are known: with one shared origin (fitted as it was at the
+        capture) psi0 = psi_shared and psi = psi0 + the window's drift + the drift since; with origins found at
+        the window's end psi = psi_end + the drift since and psi0 = psi_end - the window's drift. Where one
+        board is not followed its drift would read as twist, and the twist is taken beyond its own trend (a
+        phasor mean over TWIST_TREND_S from no twist at q^0's capture)."""
         q = self.chain.last_quaternions
-        psi, psi0 = self.heading[j:j + 2], self.heading[j:j + 2]
-        if self._drift is not None:
-            psi, psi0 = psi + self._drift.drift_rad()[j:j + 2], psi0 - self._drift.window_drift_rad[j:j + 2]
+        psi, psi0 = self.heading[j:j + 2].copy(), self.heading[j:j + 2].copy()
+        d = self._drift
+        if d is not None and np.all(d.measured[j:j + 2]):
+            if self.headings_found == "shared":
+                psi = psi + d.window_drift_rad[j:j + 2] + d.drift_rad()[j:j + 2]
+            else:
+                psi, psi0 = psi + d.drift_rad()[j:j + 2], psi0 - d.window_drift_rad[j:j + 2]
+            return abs(float(joint_twists_rad(q[j:j + 2], self.chain.q0[j:j + 2], psi, psi0)[0]))
         twist = float(joint_twists_rad(q[j:j + 2], self.chain.q0[j:j + 2], psi, psi0)[0])
-        if self._drift is not None and np.all(self._drift.measured[j:j + 2]):
-            return abs(twist)
+        z = np.exp(1j * twist)
         dt = 0.0 if np.isnan(self._twist_t[j]) else max(t_s - self._twist_t[j], 0.0)
-        self._twist_trend[j] += (1.0 - np.exp(-dt / TWIST_TREND_S)) * (twist - self._twist_trend[j])
-        self._twist_t[j] = t_s
-        return abs(float(np.angle(np.exp(1j * (twist - self._twist_trend[j])))))
+        self._twist_trend[j] += (1.0 - np.exp(-dt / TWIST_TREND_S)) * (z - self._twist_trend[j])
+        self._twist_t[j] = t_s if np.isnan(self._twist_t[j]) else max(self._twist_t[j], t_s)
+        return abs(float(np.angle(z * np.conj(self._twist_trend[j]))))
 
     def _passes_gates(self, j: int, v_parent: np.ndarray, u_q: np.ndarray, u_m: np.ndarray, t_s: float) -> bool:
         """The training-cap, twist and innovation gates for a fix of joint j (0-based); counts what they refuse."""
@@ -447,8 +455,8 @@ class FusedObserver:
         if not self._aligned:
             self.earth.update(record.t_s, record.quat_xyzw, record.mag_S)
         elif self.gate:
-            if self._drift is None:
-                self._drift = HeadingDrift(self.earth)
+            if self._drift is None:   # the boards' drift after the window, where their Earth field is read right
+                self._drift = HeadingDrift(self.earth, enabled=self.hard_iron_T is not None)
             self._drift.update(record.t_s, record.quat_xyzw, record.mag_S)
         if q is not None:
             if self._q_prev is not None and not self._aligned:

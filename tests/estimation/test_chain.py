@@ -91,6 +91,13 @@ def test_joint_twists_are_the_turn_about_the_childs_own_axis():
     hinge = -2 * np.arctan2(np.sin(a / 2) * np.sin(b / 2), np.cos(a / 2) * np.cos(b / 2))   # about e = -z
     np.testing.assert_allclose(joint_twists_rad(q, q0, psi), hinge, atol=1e-9)
     assert np.max(np.abs(hinge)) > np.radians(1.0)          # the hinge pair's twist is there to be seen
+    # origins that drifted between the capture and now (psi0 -> psi): given both, the twist is exact; taking
+    # the origins as they are now for the capture too reads the drift as twist
+    drift = np.radians(rng.uniform(-10, 10, n + 1))
+    q, q0 = board_quaternions(swings * Rotation.from_rotvec(np.outer(tau, E_AXIS)), mounts, psi + drift)
+    _, q0 = board_quaternions(Rotation.identity(n), mounts, psi)
+    np.testing.assert_allclose(joint_twists_rad(q, q0, psi + drift, psi), tau, atol=1e-9)
+    assert np.max(np.abs(joint_twists_rad(q, q0, psi + drift) - tau)) > np.radians(1.0)
     # straight, board 3's origin 7 deg off what is removed: joints 3 and 4 read it, with opposite signs
     q, q0 = board_quaternions(Rotation.identity(n), mounts, psi)
     q_off = (Rotation.from_euler("z", np.radians(7.0) * (np.arange(n + 1) == 3)[:, None]) * Rotation.from_quat(q)).as_quat()

@@ -181,3 +181,12 @@ def test_heading_drift_follows_each_origin_after_the_window_in_constant_memory()
     for tk, q, m, _, _ in after:
         d2.update(tk, q, m)
     assert d2.drift_rad()[2] == 0.0 and abs(np.degrees(d2.drift_rad()[3]) - seen[-1][3]) < 1e-9
+    # a board that stops reading (NaN) for longer than LOST_AFTER_S is no longer followed; without hard iron
+    # (enabled=False) none is
+    d3 = HeadingDrift(eh)
+    for tk, q, m, _, _ in after:
+        m = m.copy()
+        m[1] = np.nan
+        d3.update(tk, q, m)
+    assert list(d3.measured) == [True, False, True, True]
+    assert not np.any(HeadingDrift(eh, enabled=False).measured)

@@ -103,7 +103,7 @@ def test_every_alignment_comes_within_3_deg_of_the_truth(fits, config):
     truth = [truth_alignment(rig, robot, i) for i in range(1, config.n_boards)]
     off = np.array([angles_deg(hard.alignment[i], truth[i - 1]) for i in range(1, config.n_boards)])
     print(f"\nA_i against the truth: {np.round(off, 2).tolist()} deg")
-    assert np.max(off) < 3.0, off
+    assert np.max(off) < 2.5, off   # the bound is 3; with A_i's former 5 deg prior 2.95
     tilt = np.array([Rotation.from_matrix(rig.alignment[i]).as_rotvec() for i in range(1, 6)])
     assert np.degrees(np.max(np.linalg.norm(tilt - tilt.mean(axis=0), axis=1))) < 0.5   # one offset, not noise
     assert 1.0 < np.degrees(np.linalg.norm(tilt.mean(axis=0))) < 3.0

@@ -116,8 +116,8 @@ def test_fused_beats_the_chain_on_a_long_cyclic_run(config, cyclic, chain_scores
     chain's error grows through the run (1.38, 2.67, 4.14 mm by thirds) while the fused stays flat (0.90,
     0.86, 0.92 mm). The ESKF update disabled scores exactly the chain (2.81 mm, ratio 1.00); applied with
     its sign reversed it runs away (10.5 mm, ratio 3.7). Without the hard iron the boards' Earth-field
-    headings are not read and the twist gate falls back on each twist's trend: 1.06 mm (135 fixes refused
-    for twist, against 59 here).
+    headings are not followed and the twist gate falls back on each twist's trend: 1.31 mm (179 fixes
+    refused for twist, against 50 here).
 
     The factor 0.6 sits near the geometric mean of the working filter's 0.31 and the disabled filter's
     1.0: ~2x headroom each way. It also rejects the ``update="paper"`` form of the ESKF on this run
@@ -138,8 +138,8 @@ def test_fused_beats_the_chain_on_a_long_cyclic_run(config, cyclic, chain_scores
     # the premise: a recording where heading drift matters (the chain's error grows through it)
     assert chain_thirds[2] > 2.0 * chain_thirds[0]
     assert fused.headings_found == "shared" and fused.fix_count > 0.9 * CYCLIC_S / config.bus.pair_period_s
-    # no joint twists in a cyclic pull: the twist gate refuses few fixes (measured 59 of 988, the chain's twist
-    # noise) and costs the run nothing (0.886 mm without it)
+    # no joint twists in a cyclic pull: the twist gate refuses few fixes (measured 50 of 988, the chain's twist
+    # noise) and costs the run nothing (0.886 mm without it, 0.888 with it)
     assert fused.fixes_gated["twist"] <= 0.1 * fused.fix_count, fused.fixes_gated
     assert fusion_benefit(s, chain)
     # and the benefit holds where the drift is largest, not only on average
@@ -421,3 +421,27 @@ def test_u_m_equals_u_q_through_the_trained_model(exact_config, joint_model, sti
 
 #: the default rig's own boards' offset from a spread-free robot, as the trained model carries it (deg)
 RIG_OFFSET_DEG = 3.0
+
+
+@pytest.mark.parametrize("broken", ["M_e sign", "M_e missing", "label sign", "child attitude"])
+def test_the_direction_check_fails_on_sign_and_frame_errors(exact_config, rig_lookup, still_poses, monkeypatch,
+                                                            broken):
+    """Each breakage on the way from dB to u_m must show: M_e = I - 2 e e^T (u_m = -u), M_e left out (the
+    bend mirrored: 2x its angle), the label's sign flipped (f returns the parent's up axis), and the child's
+    attitude taken for the parent's (off by the joint's own bend)."""
+    records, holds = still_poses
+    lookup = rig_lookup
+    M_e = joint_model_module.M_E
+    if broken == "M_e sign":
+        monkeypatch.setattr(joint_model_module, "M_E", -M_e)
+    elif broken == "M_e missing":
+        monkeypatch.setattr(joint_model_module, "M_E", np.eye(3))
+    elif broken == "label sign":
+        lookup = RigLookup(JointDataset(np.zeros(len(lookup.y), dtype=np.int64), lookup.x, -lookup.y))
+    else:
+        monkeypatch.setattr(FusedObserver, "_parent_rotation",
+                            lambda self, i: Rotation.from_quat(self.chain.last_quaternions[i]))
+    gaps = direction_gaps(exact_config, lookup, records, holds)
+    print(f"\n{broken}: worst excess over the twist {excess_over_twist_deg(gaps):.1f} deg")
+    assert not directions_agree(gaps)
+    assert excess_over_twist_deg(gaps) > 10.0  # and by the geometry's amount, not by a hair

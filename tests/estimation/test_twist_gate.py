@@ -46,7 +46,7 @@ def run(name, config, hand):
 
 
 def test_twisted_joints_give_no_fixes_and_fused_stays_with_the_chain(config, hand, monkeypatch):
-    """Measured: chain 6.41 mm; fused with the gate 6.38 mm (59 of 68 pulses refused for twist), without it
+    """Measured: chain 6.41 mm; fused with the gate 6.32 mm (63 of 68 pulses refused for twist), without it
     6.84 mm (66 fixes taken, 7 % worse than the chain). The bounds: with the gate within 2 % of the chain,
     without it at least 4 % worse (the control: the gate is what keeps fused with the chain here)."""
     chain, _ = run("quaternion", config, hand)
