@@ -62,6 +62,18 @@ def test_cap_sampling_is_uniform_in_cos_colatitude_and_fills_its_cells():
     assert counts.max() - counts.min() <= 1  # the quotas
 
 
+def test_every_rig_session_spans_the_cap(config):
+    """Each session re-places the rig over the whole cap, so that a held-out session tests the bends the model
+    trained on (the poses were once dealt to sessions in sample_cap's order, by colatitude: the held-out
+    session then held the largest bends, and the model trained only to 24 deg of a 28 deg cap)."""
+    samples = collect(config, 1200, 3, seed=2)
+    lam = config.bend_limit_rad - np.radians(2.0)
+    bend = np.arccos(np.clip(-samples.u_true[:, 2], -1.0, 1.0))
+    for k in range(3):
+        b = bend[samples.session == k]
+        assert np.percentile(b, 99) > 0.95 * lam and np.median(b) < 0.75 * lam, (k, np.degrees([b.min(), b.max()]))
+
+
 def test_hinge_angles_point_the_child_and_the_label_is_the_parent_axis(config):
     rng = np.random.default_rng(1)
     u = sample_cap(200, np.radians(28), rng)

@@ -60,3 +60,37 @@ def test_twisted_joints_give_no_fixes_and_fused_stays_with_the_chain(config, han
     assert obs_off.fixes_gated["twist"] == 0 and obs_off.fix_count > 0.8 * pulses
     assert gated <= 1.02 * chain
     assert ungated >= 1.04 * chain
+
+
+def test_an_untwisted_curl_reads_no_twist_where_the_earth_field_follows_the_origins(config, monkeypatch):
+    """A 3d curl has no twist torque: the joints twist only by their hinge pairs' own b^2/4. Where both boards'
+    origins are followed on the Earth field, the twist the gate reads is that, to the chain's heading noise,
+    although the boards' origins drift apart by up to 19 deg over the run (0.65 % of ~1600 deg of travel at
+    the tip). Measured (3d-curl seed 3000, robot 0, one shared origin): |twist| - b^2/4 at most 2.65 deg,
+    p95 1.96 deg, under the gate's 3 deg; with the window's drift taken the wrong way round (the capture's
+    origins as the window's end less its drift, right for origins fitted at the window's end but not for
+    one shared origin) up to 10.4 deg, and 4 fixes refused."""
+    model = sim_joint_model(config)
+    calibration = sim_calibration(config, model, robot=0)
+    sc = scenarios.build("3d-curl", config, 3000)
+    plant = sc.make_plant(config, 3000, robot_seed=0)
+    records = [r for frame in sc.frames(plant, INIT_S + 20.0) for r in frame]
+    read = []
+    real = fused_module.FusedObserver._twist_rad
+
+    def spy(self, j, t_s):
+        twist = real(self, j, t_s)
+        if self._drift is not None and np.all(self._drift.measured[j:j + 2]):
+            bend = float(fused_module.joint_bends_rad(self._u_q)[j])
+            read.append(np.degrees(twist - bend**2 / 4.0))
+        return twist
+
+    monkeypatch.setattr(fused_module.FusedObserver, "_twist_rad", spy)
+    obs = make_observer("fused", config, joint_model=model, calibration=calibration, init_s=INIT_S - 1.0)
+    for r in records:
+        obs.update(r)
+    read = np.array(read)
+    print(f"\n3d-curl: {len(read)} pulses read, |twist| - b^2/4 p95 {np.percentile(read, 95):.2f}, max {read.max():.2f} "
+          f"deg ({obs.headings_found}); gated {obs.fixes_gated}")
+    assert obs.headings_found == "shared" and len(read) > 40
+    assert np.max(read) < fused_module.GATE_TWIST_RAD * 180 / np.pi
