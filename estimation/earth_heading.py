@@ -18,7 +18,8 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from tdcr.estimation.fast_chain import rotate_by_quaternions
 
 #: the span (s) over which a board's heading phasor is averaged: its ~1-2 deg per-frame noise falls to a fraction
 SMOOTHING_S = 2.0
@@ -30,7 +31,7 @@ MAX_SCATTER_RAD = np.radians(6.0)
 
 def horizontal_azimuth_rad(q_xyzw: np.ndarray, m_S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Azimuth (rad) and magnitude (T) of the horizontal part of R(q) m for each board ((n, 4), (n, 3))."""
-    h = Rotation.from_quat(q_xyzw).apply(m_S)
+    h = rotate_by_quaternions(np.ascontiguousarray(q_xyzw, dtype=float), np.ascontiguousarray(m_S, dtype=float))
     return np.arctan2(h[:, 1], h[:, 0]), np.hypot(h[:, 0], h[:, 1])
 
 

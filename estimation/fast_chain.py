@@ -6,6 +6,8 @@ file and holding the module's import name (``tdcr....``): a change of either rec
 * :func:`directions_from_quaternions`: u_i = R(q_i) R(q_i^0)^T e for boards 1..N (eq:directions),
   checked against ``tdcr.estimation.chain`` (scipy) in ``tests/estimation/test_fast_chain.py``.
 * :func:`rotate_by_rotvecs`: exp([b_i]x) u_i row by row (eq:eskf-state), checked against scipy.
+* :func:`rotate_by_quaternions`: R(q_i) v_i row by row (the Earth field in the world frame, every frame
+  after the window), checked against scipy.
 """
 
 from __future__ import annotations
@@ -50,5 +52,17 @@ def rotate_by_rotvecs(rv, v):  # pragma: no cover - compiled
             continue
         s = math.sin(0.5 * theta) / theta
         x, y, z = _rotate(s * rv[i, 0], s * rv[i, 1], s * rv[i, 2], math.cos(0.5 * theta), v[i, 0], v[i, 1], v[i, 2])
+        out[i, 0], out[i, 1], out[i, 2] = x, y, z
+    return out
+
+
+@njit(cache=True)
+def rotate_by_quaternions(q_xyzw, v):  # pragma: no cover - compiled
+    """R(q_i) v_i for every row, (n, 4) quaternions (any length but zero, scalar-last) and (n, 3) -> (n, 3)."""
+    n = v.shape[0]
+    out = np.empty((n, 3))
+    for i in range(n):
+        r = math.sqrt(q_xyzw[i, 0] ** 2 + q_xyzw[i, 1] ** 2 + q_xyzw[i, 2] ** 2 + q_xyzw[i, 3] ** 2)
+        x, y, z = _rotate(q_xyzw[i, 0] / r, q_xyzw[i, 1] / r, q_xyzw[i, 2] / r, q_xyzw[i, 3] / r, v[i, 0], v[i, 1], v[i, 2])
         out[i, 0], out[i, 1], out[i, 2] = x, y, z
     return out

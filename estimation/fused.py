@@ -308,16 +308,16 @@ class FusedObserver:
         the window's end psi = psi_end + the drift since and psi0 = psi_end - the window's drift. Where one
         board is not followed its drift would read as twist, and the twist is taken beyond its own trend (a
         phasor mean over TWIST_TREND_S from no twist at q^0's capture)."""
-        q = self.chain.last_quaternions
-        psi, psi0 = self.heading[j:j + 2].copy(), self.heading[j:j + 2].copy()
+        psi = psi0 = self.heading[j:j + 2]
         d = self._drift
-        if d is not None and np.all(d.measured[j:j + 2]):
-            if self.headings_found == "shared":
-                psi = psi + d.window_drift_rad[j:j + 2] + d.drift_rad()[j:j + 2]
-            else:
-                psi, psi0 = psi + d.drift_rad()[j:j + 2], psi0 - d.window_drift_rad[j:j + 2]
-            return abs(float(joint_twists_rad(q[j:j + 2], self.chain.q0[j:j + 2], psi, psi0)[0]))
-        twist = float(joint_twists_rad(q[j:j + 2], self.chain.q0[j:j + 2], psi, psi0)[0])
+        followed = d is not None and bool(np.all(d.measured[j:j + 2]))
+        if followed and self.headings_found == "shared":
+            psi = psi0 + d.window_drift_rad[j:j + 2] + d.drift_rad()[j:j + 2]
+        elif followed:
+            psi, psi0 = psi0 + d.drift_rad()[j:j + 2], psi0 - d.window_drift_rad[j:j + 2]
+        twist = float(joint_twists_rad(self.chain.last_quaternions[j:j + 2], self.chain.q0[j:j + 2], psi, psi0)[0])
+        if followed:
+            return abs(twist)
         z = np.exp(1j * twist)
         dt = 0.0 if np.isnan(self._twist_t[j]) else max(t_s - self._twist_t[j], 0.0)
         self._twist_trend[j] += (1.0 - np.exp(-dt / TWIST_TREND_S)) * (z - self._twist_trend[j])
@@ -326,8 +326,8 @@ class FusedObserver:
 
     def _passes_gates(self, j: int, v_parent: np.ndarray, u_q: np.ndarray, u_m: np.ndarray, t_s: float) -> bool:
         """The training-cap, twist and innovation gates for a fix of joint j (0-based); counts what they refuse."""
-        bend = float(joint_bends_rad(self._u_q)[j])
-        if self._twist_rad(j, t_s) > bend**2 / 4.0 + GATE_TWIST_RAD:
+        chain_bend = float(joint_bends_rad(self._u_q)[j])
+        if self._twist_rad(j, t_s) > chain_bend**2 / 4.0 + GATE_TWIST_RAD:
             self.fixes_gated["twist"] += 1
             return False
         if self.training_cap_rad is not None:

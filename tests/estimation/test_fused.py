@@ -28,18 +28,14 @@ def minute(config):
     iron = np.array([f.W for f in fits])
     records = [r for frame in sc.frames(plant, 60.0) for r in frame]
     # the hard iron too, as a calibration gives it: the observer then follows each board's heading on the Earth field
-    HARD_IRON["T"] = np.array([f.hard_iron_T for f in fits])
-    return model, iron, records
-
-
-#: the minute's boards' hard-iron offsets (filled by the ``minute`` fixture)
-HARD_IRON: dict = {}
+    hard = np.array([f.hard_iron_T for f in fits])
+    return model, iron, records, hard
 
 
 def test_fused_tracks_like_the_chain_in_a_short_trial_and_applies_fixes(config, minute):
-    model, iron, records = minute
+    model, iron, records, hard = minute
     truth = [r for r in records if isinstance(r, GroundTruth)]
-    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, hard_iron_T=HARD_IRON["T"], init_s=45.0)
+    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, hard_iron_T=hard, init_s=45.0)
     est = [e for r in records if (e := fused.update(r)) is not None]
     chain = QuaternionObserver(config.n_boards, config.pivot_spacing_m)
     est_q = [e for r in records if (e := chain.update(r)) is not None]
@@ -60,7 +56,7 @@ def test_fused_tracks_like_the_chain_in_a_short_trial_and_applies_fixes(config, 
 
 
 def test_fused_needs_matching_calibration(config, minute):
-    model, _, _ = minute
+    model, _, _, _ = minute
     with pytest.raises(ValueError, match="expected iron corrections of shape"):
         FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=np.zeros((3, 3, 3)))
     with pytest.raises(ValueError, match="expected parent 'fused' or 'quaternion'"):
@@ -70,7 +66,7 @@ def test_fused_needs_matching_calibration(config, minute):
 def test_magnetic_only_follows_the_fixes_without_drift_or_quaternions(config, minute):
     from tdcr.estimation.magnetic import MagneticObserver
 
-    model, iron, records = minute
+    model, iron, records, _ = minute
     truth = [r for r in records if isinstance(r, GroundTruth)]
     mag = MagneticObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=45.0)
     est = [e for r in records if (e := mag.update(r)) is not None]
@@ -89,7 +85,7 @@ def test_fused_converges_from_arbitrary_per_board_headings(config, minute):
     chain lands on one frame while the quaternion chain stays broken."""
     from tests.plants.sim.helpers import quiet
 
-    model, iron, _ = minute
+    model, iron, _, _ = minute
     cfg = quiet(config, independent_headings=True)
     sc = scenarios.build("3d-curl", cfg, 4)
     plant = sc.make_plant(cfg, 4)
@@ -111,10 +107,10 @@ def test_fused_converges_from_arbitrary_per_board_headings(config, minute):
 def test_fixes_are_kept_in_a_bounded_window_and_streamed_out(config, minute, monkeypatch):
     import tdcr.estimation.fused as fused_module
 
-    model, iron, records = minute
+    model, iron, records, hard = minute
     monkeypatch.setattr(fused_module, "FIX_HISTORY", 5)
     streamed = []
-    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, hard_iron_T=HARD_IRON["T"], init_s=45.0,
+    fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, hard_iron_T=hard, init_s=45.0,
                           on_fix=streamed.append)
     for r in records:
         fused.update(r)
@@ -125,7 +121,7 @@ def test_fixes_are_kept_in_a_bounded_window_and_streamed_out(config, minute, mon
 def test_rounds_of_another_robot_are_refused(config, minute):
     from tdcr.plants.measurements import MagRound
 
-    model, iron, records = minute
+    model, iron, records, _ = minute
     fused = FusedObserver(config.n_boards, config.pivot_spacing_m, model, iron=iron, init_s=45.0)
     n = config.n_boards
     for coil, boards, match in ((99, [1, 2], "coil among 0..8"), (-3, [1, 2], "coil among 0..8"),
