@@ -24,6 +24,8 @@ import fcntl
 import functools
 import json
 import os
+import signal
+import threading
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -248,6 +250,10 @@ class RecordingWriter:
     refused, and so is a path whose ``.partial`` a killed run left behind: its records are kept),
     and renames it onto ``path`` when closed. Closing after an exception still finishes the
     file and records why the run ended (``tdcr_end``: "completed", "interrupted" or the error).
+    While it is open in the main thread, a Ctrl-C (SIGINT, with Python's own handler in place) is held
+    until the record being written is whole, then raised from :meth:`write` (or :meth:`close`) as
+    KeyboardInterrupt: an interrupt inside the MCAP writer's chunk would damage the chunk and lose its
+    records. A second Ctrl-C before that is raised at once.
 
     Parameters
     ----------
@@ -305,6 +311,25 @@ class RecordingWriter:
         self.count = 0
         self.last_t_s: float | None = None
         self._flushed = self._file.tell()
+        self._interrupted = False
+        self._sigint = None     # the handler to put back, while ours holds Ctrl-C between records
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            self._sigint = signal.signal(signal.SIGINT, self._hold_interrupt)
+
+    def _hold_interrupt(self, signum, frame) -> None:
+        """The first Ctrl-C is held for the end of the record; a second one, before that, is not."""
+        if self._interrupted:
+            self._interrupted = False   # delivered now
+            self._release_interrupt()
+            raise KeyboardInterrupt
+        self._interrupted = True
+
+    def _release_interrupt(self) -> None:
+        """Put the previous SIGINT handler back (once)."""
+        if getattr(self, "_sigint", None) is not None:
+            signal.signal(signal.SIGINT, self._sigint)
+            self._sigint = None
 
     def _located(self, err: OSError) -> OSError:
         """The OS error with the file it concerns (a full disk names the recording)."""
@@ -312,6 +337,7 @@ class RecordingWriter:
 
     def _abandon(self) -> None:
         """Give up on a file that holds no records yet (nothing to keep)."""
+        self._release_interrupt()
         self.closed = True
         self._file.close()
         self.partial.unlink(missing_ok=True)
@@ -333,6 +359,9 @@ class RecordingWriter:
                 self._flushed = pos
         except OSError as err:
             raise self._located(err) from None
+        if self._interrupted:  # Ctrl-C came while the record was written: raise it now that the record is whole
+            self._interrupted = False
+            raise KeyboardInterrupt
 
     def write_all(self, records) -> None:
         for r in records:
@@ -343,6 +372,15 @@ class RecordingWriter:
         otherwise than "completed" before writing a record leaves no file (and returns None)."""
         if self.closed:
             return self.path
+        held, self._interrupted = self._interrupted, False
+        try:
+            return self._finish(ended)
+        finally:
+            self._release_interrupt()
+            if held:  # a Ctrl-C that came after the last record: the file is finished, the run still stops
+                raise KeyboardInterrupt
+
+    def _finish(self, ended: str) -> Path | None:
         if ended != "completed" and self.count == 0:  # a run that failed before recording anything
             self._abandon()  # leaves the file at path (a previous run's) as it was
             return None
@@ -370,6 +408,7 @@ class RecordingWriter:
         elif issubclass(exc_type, KeyboardInterrupt):
             self.close("interrupted")
         elif issubclass(exc_type, OSError):  # the disk is full or gone: keep what reached the partial file
+            self._release_interrupt()
             self.closed = True
             try:
                 self._file.close()

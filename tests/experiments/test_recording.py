@@ -143,3 +143,46 @@ def test_outputs_that_cannot_be_files_are_refused_before_writing(tmp_path):
                        ("", "empty path")):
         with pytest.raises(ValueError, match=match):
             RecordingWriter(bad)
+
+
+def test_a_ctrl_c_inside_a_write_waits_for_the_record_and_loses_nothing(tmp_path, records):
+    """SIGINT delivered while the MCAP writer is inside a record (here: just before it adds the message; in a
+    real run it may land inside a chunk being written, which damaged the chunk and lost its ~120 records) is
+    raised from write() once the record is whole; the file closed as interrupted holds every record. A second
+    Ctrl-C before that is raised at once."""
+    path = tmp_path / "int.mcap"
+    writer = RecordingWriter(path)
+    real = writer._mcap.add_message
+    k = len(records) // 2
+
+    def interrupted(*args, **kwargs):
+        if writer.count == k:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(*args, **kwargs)
+
+    writer._mcap.add_message = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        for r in records:
+            writer.write(r)
+    assert writer.count == k + 1                      # the record being written when Ctrl-C came is in
+    writer.close("interrupted")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with RecordingReader(path) as reader:
+        back = list(reader)
+        assert reader.report.complete and reader.report.ended == "interrupted"
+    assert len(back) == k + 1 and all(records_equal(a, b) for a, b in zip(back, records))
+
+    twice = RecordingWriter(tmp_path / "twice.mcap")
+    real2 = twice._mcap.add_message
+
+    def hit_twice(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)
+        return real2(*args, **kwargs)
+
+    twice._mcap.add_message = hit_twice
+    with pytest.raises(KeyboardInterrupt):
+        twice.write(records[0])
+    assert twice.count == 0
+    twice.close("interrupted")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
