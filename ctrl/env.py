@@ -65,6 +65,13 @@ def _check_number(name: str, value, lo: float, hi: float, unit: str, *, lo_open:
         raise ValueError(f"env: {err}") from None
 
 
+def episode_plant_seed(seed: int) -> int:
+    """The plant seed ``reset(seed=seed)`` draws for the episode: the simulated robot a device emulator must run
+    (``tdcr emulate --seed``) to be the one the direct simulation of that seed drives."""
+    rng, _ = gym.utils.seeding.np_random(seed)
+    return int(rng.integers(0, 2**31 - 1))
+
+
 def height_reward(achieved_m: float | np.ndarray, desired_m: float | np.ndarray) -> float | np.ndarray:
     """The height task's reward: minus the height error in units of 10 mm (a pure function of the two)."""
     return -np.abs(np.asarray(achieved_m) - np.asarray(desired_m)) / REWARD_SCALE_M
@@ -149,7 +156,10 @@ class TendonRobotEnv(gym.Env):
         if isinstance(plant, str) and plant not in PLANT_KINDS:
             raise ValueError(f"env: expected plant one of {', '.join(PLANT_KINDS)} or a plant object, got {plant!r}")
         if plant == "hardware":
-            make_plant(plant, config)  # refused at once, naming what is missing
+            missing = [k for k in ("servo_port", "sensor_port") if not getattr(config.hardware, k)]
+            if missing:
+                raise ValueError(f"env: plant 'hardware' expects the robot TOML's [hardware] {' and '.join(missing)}, "
+                                 "got none (or pass a RobotPlant object)")
         missing = [m for m in PLANT_METHODS if not callable(getattr(plant, m, None))]
         if not isinstance(plant, str) and missing:
             raise ValueError(f"env: expected plant 'sim' or a plant object with {', '.join(PLANT_METHODS)}, got "
@@ -228,6 +238,8 @@ class TendonRobotEnv(gym.Env):
         if isinstance(self._plant_spec, str):
             if self.plant is None:
                 self.plant = make_plant(self._plant_spec, self.config, robot=self.robot, seed=seed)
+                if self._plant_spec == "hardware":
+                    self.plant.reset(seed)  # connects
             else:
                 self.plant.reset(seed)
         else:
@@ -311,10 +323,10 @@ class TendonRobotEnv(gym.Env):
         if a.shape != self.action_space.shape or not np.all(np.isfinite(a)):
             raise ValueError(f"env: expected a finite action of shape {self.action_space.shape}, got {np.shape(action)}")
         a = np.where(self.active, np.clip(a, self.action_space.low, self.action_space.high), 0.0)
-        self.plant.command(a)
         t_before = self._estimate.t_s
         fault = None
         try:
+            self.plant.command(a)
             self._advance()
         except (RuntimeError, ValueError) as err:  # a plant or sensor fault ends the episode
             fault = str(err)
@@ -502,6 +514,9 @@ class TendonRobotEnv(gym.Env):
         ax.legend(loc="upper right", fontsize=7)
 
     def close(self) -> None:
+        close = getattr(self.plant, "close", None)
+        if callable(close):  # a real robot: zero, torque off, ports closed
+            close()
         if self._fig is not None:
             import matplotlib.pyplot as plt
 

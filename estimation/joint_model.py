@@ -113,3 +113,13 @@ class JointModel:
                              f"missing {', '.join(missing)}")
         return cls(tuple(z[f"W{i}"] for i in range(n)), tuple(z[f"b{i}"] for i in range(n)),
                    z["input_mean"], z["input_std"], meta)
+
+
+def load_joint_model(path: str | Path):
+    """A joint model from its file: our artifact (.npz, :meth:`JointModel.load`) or an ONNX export in the
+    predecessor robot's convention (.onnx, :class:`~tdcr.estimation.onnx_joint_model.OnnxJointModel`)."""
+    if Path(path).suffix.lower() == ".onnx":
+        from tdcr.estimation.onnx_joint_model import OnnxJointModel
+
+        return OnnxJointModel(path)
+    return JointModel.load(path)

@@ -2,8 +2,9 @@
 
 Exit status: 0 done; 2 bad input (``tdcr <verb>: error: ...``, nothing done, or a file or path
 that cannot be used); 3 the physics diverged (what was recorded is kept); 4 a damaged recording
-(what survived its checks was used, and the damage is named); 130 interrupted (Ctrl-C: what was
-recorded is finished and kept).
+(what survived its checks was used, and the damage is named); 5 the robot faulted or a servo is
+missing (the servos were commanded to zero with torque off; what was recorded is kept); 130
+interrupted (Ctrl-C: the servos stopped, what was recorded is finished and kept).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from tdcr.experiments.arguments import (arg_input_file, arg_int, arg_output_dir,
                                         arg_seconds, arg_seed)
 from tdcr.plants.config_io import ConfigError
 
-EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_DAMAGED, EXIT_INTERRUPTED = 2, 3, 4, 130
+EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_DAMAGED, EXIT_FAULT, EXIT_INTERRUPTED = 2, 3, 4, 5, 130
 
 
 def _robot(args: argparse.Namespace):
@@ -103,21 +104,142 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _hardware(args: argparse.Namespace) -> dict:
+    """The ports and protocol given on the command line (None: the robot TOML's [hardware] table)."""
+    keys = ("servo_port", "sensor_port", "sensor_protocol", "servo_baud", "sensor_baud")
+    return {k: getattr(args, k) for k in keys if getattr(args, k, None) is not None}
+
+
+def _say(verb: str):
+    return lambda text: print(f"tdcr {verb}: {text}", file=sys.stderr, flush=True)
+
+
 def _cmd_height_hold(args: argparse.Namespace) -> int:
     from tdcr.experiments.height_hold import run
 
+    hardware = args.plant == "hardware"
+    extra = {}
+    if hardware:
+        extra = {"config": _robot(args) if args.robot or args.modules else None, "hardware": _hardware(args),
+                 "joint_model": args.joint_model, "calibration": args.calibration, "on_event": _say("height-hold")}
+    elif any(getattr(args, k) is not None for k in ("servo_port", "sensor_port", "joint_model", "calibration")):
+        raise ValueError("height hold: --servo-port, --sensor-port, --joint-model and --calibration: expected only "
+                         "with --plant hardware, got them with --plant sim")
+    if hardware and args.joint_model is not None:
+        from tdcr.estimation.joint_model import load_joint_model
+
+        extra["joint_model"] = load_joint_model(args.joint_model)
     summary = run(controller=args.controller, plant=args.plant, seconds=args.seconds, target_m=1e-3 * args.target_mm,
                   seed=args.seed, tendon=args.tendon, out=args.out, progress=not args.json and sys.stderr.isatty(),
-                  model=args.model)
+                  model=args.model, n_modules=args.modules or 8, **extra)
+    fault = summary["terminated"] and str(summary["terminated_because"]).startswith("plant fault")
+    if fault:
+        print(f"tdcr height-hold: error: the robot faulted ({summary['terminated_because']}); the servos were "
+              "commanded to zero with torque off; the recording so far is kept", file=sys.stderr)
     if args.json:
         print(json.dumps(_finite(summary), allow_nan=False))
-        return 0
+        return EXIT_FAULT if fault else 0
     for side in ("estimated", "true", "mocap"):
         if summary.get(side) is not None:
             print(f"{'motion-capture (simulated reference)' if side == 'mocap' else side} height:")
             _print_summary(summary[side], False)
     rest = {k: v for k, v in summary.items() if k not in ("estimated", "true", "mocap")}
     _print_summary(rest, False)
+    return EXIT_FAULT if fault else 0
+
+
+def _cmd_servos(args: argparse.Namespace) -> int:
+    from tdcr.experiments.servos import scan
+
+    report = scan(config=_robot(args), port=args.servo_port, baud=args.baud, ids=tuple(args.ids) if args.ids else None)
+    if args.json:
+        print(json.dumps(_finite(report), allow_nan=False))
+    else:
+        print(f"{report['port']} at {report['baud']} baud")
+        for s in report["servos"]:
+            if not s["found"]:
+                print(f"  ID {s['id']:3d} (tendon {s['tendon']}): MISSING (no answer)")
+                continue
+            print(f"  ID {s['id']:3d} (tendon {s['tendon']}): model {s['model_number']}, firmware {s['firmware_version']}, "
+                  f"mode {s['operating_mode']} ({s['operating_mode_name']}), torque {'on' if s['torque_enable'] else 'off'}, "
+                  f"velocity limit {s['velocity_limit_rad_s']:.3f} rad/s, current limit {s['current_limit_A']:.3f} A, "
+                  f"error 0x{s['hardware_error_status']:02x}{' (' + s['hardware_error'] + ')' if s['hardware_error'] else ''}, "
+                  f"position {s['present_position_rad']:.3f} rad, {s['present_temperature_C']:.0f} degC, "
+                  f"{s['present_input_voltage_V']:.1f} V")
+    if not report["ok"]:
+        what = [f"missing: {report['missing']}" if report["missing"] else "",
+                f"not an XM540-W270: {report['wrong_model']}" if report["wrong_model"] else "",
+                f"faulted: {report['faulted']}" if report["faulted"] else ""]
+        print(f"tdcr servos: error: expected every servo present and without a hardware error, got "
+              f"{'; '.join(w for w in what if w)}", file=sys.stderr)
+        return EXIT_FAULT
+    return 0
+
+
+def _cmd_jog(args: argparse.Namespace) -> int:
+    from tdcr.experiments.servos import jog
+
+    live = sys.stderr.isatty()
+    config = _robot(args)
+
+    def show(state) -> None:
+        if live:
+            print(f"\r  tendon {args.tendon}: {state.position_rad[args.tendon]:+8.3f} rad, "
+                  f"{state.current_A[args.tendon]:+.3f} A", end="", file=sys.stderr, flush=True)
+
+    try:
+        summary = jog(config=config, port=args.servo_port, baud=args.baud, tendon=args.tendon,
+                      velocity_rad_s=args.velocity, seconds=args.seconds, on_state=show)
+    finally:
+        if live:
+            print(file=sys.stderr)
+    _print_summary(summary, args.json)
+    return 0
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from tdcr.experiments.record_robot import run
+
+    live = sys.stderr.isatty() and not args.json
+    summary = run(config=_robot(args), seconds=args.seconds, out=args.out, torque=args.torque == "on",
+                  hardware=_hardware(args), on_event=_say("record"),
+                  on_status=(lambda line: print("\r" + line, end="", file=sys.stderr, flush=True)) if live else None)
+    if live:
+        print(file=sys.stderr)
+    _print_summary(summary, args.json)
+    return 0
+
+
+def _cmd_emulate(args: argparse.Namespace) -> int:
+    from tdcr.experiments.emulate import run
+
+    def ready(info: dict) -> None:
+        if args.json:
+            print(json.dumps(info), flush=True)
+            return
+        print(f"servo port:  {info['servo_port']}")
+        print(f"sensor port: {info['sensor_port']} ({info['sensor_protocol']})")
+        files = (f" --joint-model {info['joint_model']} --calibration {info['calibration']}"
+                 if "joint_model" in info else " --joint-model J --calibration C")
+        print(f"try: tdcr height-hold --plant hardware --servo-port {info['servo_port']} --sensor-port "
+              f"{info['sensor_port']}" + (f" --sensor-protocol {info['sensor_protocol']}"
+                                          if info["sensor_protocol"] != "tdcr-bus" else "")
+              + f"{files} --modules {info['n_modules']} --seed {info['seed']}", flush=True)
+
+    summary = run(config=_robot(args) if args.robot or args.modules else None, seed=args.seed,
+                  robot=args.robot_id, speed=args.speed, sensor_protocol=args.sensor_protocol, seconds=args.seconds,
+                  load_at_s=None if args.no_load else args.load_at_s, files_out=args.files_out,
+                  truth_out=args.truth_out, on_ready=ready)
+    if not args.json:
+        _print_summary(summary, False)
+    return 0
+
+
+def _cmd_import_log(args: argparse.Namespace) -> int:
+    from tdcr.experiments.import_log import run
+
+    summary = run(log=args.log, fmt=args.format, out=args.out, n_modules=args.modules)
+    _print_summary(summary, args.json)
     return 0
 
 
@@ -201,6 +323,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results))
     return 0
+
+
+def _hardware_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--servo-port", help="the servos' serial port (default: the robot TOML's [hardware])")
+    parser.add_argument("--sensor-port", help="the sensing boards' serial port")
+    parser.add_argument("--sensor-protocol", choices=("tdcr-bus", "modtenv1"),
+                        help="tdcr-bus (docs/sensor-bus.md) or modtenv1 (the predecessor's text rows)")
+    parser.add_argument("--servo-baud", type=arg_int(9600, 4_500_000))
+    parser.add_argument("--sensor-baud", type=arg_int(9600, 12_000_000))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -337,7 +468,69 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--out", type=arg_output_file(".mcap"), default="runs/height-hold.mcap",
                    help="recording; the figure goes beside it (.png)")
     h.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    h.add_argument("--modules", type=modules, help="sensing modules (default 8, the paper's height-hold robot)")
+    h.add_argument("--robot", type=robot, help="the robot's TOML (its [hardware] table: ports, IDs, directions)")
+    _hardware_arguments(h)
+    h.add_argument("--joint-model", type=arg_input_file("a joint model (.npz or .onnx)"),
+                   help="hardware: the robot's joint model (tdcr train-joint-model, or an ONNX export)")
+    h.add_argument("--calibration", type=arg_input_file("a calibration (.npz)"),
+                   help="hardware: the robot's calibration (tdcr calibrate)")
     h.set_defaults(func=_cmd_height_hold)
+
+    v = sub.add_parser("servos", help="scan the tendon servos: model, firmware, mode, limits, errors, position, temperature")
+    v.add_argument("--servo-port", required=True)
+    v.add_argument("--baud", type=arg_int(9600, 4_500_000), help="default: the robot TOML's (57600)")
+    v.add_argument("--ids", type=arg_int(0, 252), nargs="+", help="one ID per tendon, in tendon order (default 10 11 12 13)")
+    v.add_argument("--robot", type=robot)
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(func=_cmd_servos)
+
+    j = sub.add_parser("jog", help="turn one tendon's spool for a while (take up slack); Ctrl-C stops it safely")
+    j.add_argument("--servo-port", required=True)
+    j.add_argument("--baud", type=arg_int(9600, 4_500_000))
+    j.add_argument("--tendon", type=arg_int(0, 3), required=True)
+    j.add_argument("--velocity", type=arg_real(-10.0, 10.0, unit="rad/s"), required=True,
+                   help="spool velocity, rad/s (positive winds the tendon in)")
+    j.add_argument("--seconds", type=arg_seconds(), required=True)
+    j.add_argument("--robot", type=robot)
+    j.add_argument("--json", action="store_true")
+    j.set_defaults(func=_cmd_jog)
+
+    rec = sub.add_parser("record", help="the robot's raw streams to a recording, with a live line of rates and errors")
+    rec.add_argument("--plant", default="hardware", choices=("hardware",))
+    _hardware_arguments(rec)
+    rec.add_argument("--seconds", type=arg_seconds(), required=True)
+    rec.add_argument("--out", type=arg_output_file(".mcap"), required=True)
+    rec.add_argument("--torque", default="off", choices=("off", "on"),
+                     help="off (default): the spools turn freely, the robot is moved by hand; on: they hold")
+    rec.add_argument("--robot", type=robot)
+    rec.add_argument("--modules", type=modules)
+    rec.add_argument("--json", action="store_true")
+    rec.set_defaults(func=_cmd_record)
+
+    em = sub.add_parser("emulate", help="the simulated robot behind both device emulators on ptys; prints the ports")
+    em.add_argument("--modules", type=modules, help="sensing modules (default 8, the height-hold robot)")
+    em.add_argument("--robot", type=robot)
+    em.add_argument("--robot-id", type=seed, default=0, help="which simulated robot (its manufacturing spread)")
+    em.add_argument("--seed", type=seed, default=0, help="the trial's noise: as tdcr height-hold --seed on the sim")
+    em.add_argument("--speed", type=arg_real(0.1, 20.0, unit="x"), default=1.0, help="wall-clock speed-up")
+    em.add_argument("--sensor-protocol", default="tdcr-bus", choices=("tdcr-bus", "modtenv1"))
+    em.add_argument("--seconds", type=arg_seconds(), help="run this long (default: until Ctrl-C)")
+    em.add_argument("--load-at-s", type=arg_seconds(), default=24.0,
+                    help="hang the tip load this long after the first non-zero goal velocity (the protocol's 24 s)")
+    em.add_argument("--no-load", action="store_true")
+    em.add_argument("--files-out", type=arg_output_dir(), help="write the simulated robot's joint model and calibration here")
+    em.add_argument("--truth-out", type=arg_output_file(".mcap"), help="record the simulated ground truth here")
+    em.add_argument("--json", action="store_true", help="print the ports as one JSON line")
+    em.set_defaults(func=_cmd_emulate)
+
+    il = sub.add_parser("import-log", help="a saved log of another robot's stream into our recording format")
+    il.add_argument("log", type=arg_input_file("a text log"))
+    il.add_argument("--format", default="modtenv1", choices=("modtenv1",))
+    il.add_argument("--out", type=arg_output_file(".mcap"), required=True)
+    il.add_argument("--modules", type=modules, help="sensing modules (default: as many as the log shows)")
+    il.add_argument("--json", action="store_true")
+    il.set_defaults(func=_cmd_import_log)
 
     a = sub.add_parser("analyze", help="the PID height loop linearized at the hanging and curled operating points")
     a.add_argument("--modules", type=modules, default=8)
@@ -368,6 +561,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _robot_faults() -> tuple[type, ...]:
+    from tdcr.plants.hardware.dynamixel import ServoFault
+    from tdcr.plants.hardware.plant import PlantFault
+    from tdcr.plants.hardware.sensor_bus import SensorBusError
+
+    return (ServoFault, PlantFault, SensorBusError)
+
+
 def main(argv: list[str] | None = None) -> int:
     from tdcr.experiments.recording import RecordingDamaged
 
@@ -385,6 +586,11 @@ def main(argv: list[str] | None = None) -> int:
     except FloatingPointError as err:  # the physics diverged; what was recorded is kept and closed
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
         return EXIT_DIVERGED
+    except _robot_faults() as err:  # the servos were stopped (zero, torque off) on the way out
+        notes = "; ".join(getattr(err, "__notes__", []))
+        print(f"tdcr {args.verb}: error: {err}; the servos were commanded to zero with torque off"
+              + (f"; {notes}" if notes else ""), file=sys.stderr)
+        return EXIT_FAULT
     except (ConfigError, ValueError, NotImplementedError) as err:
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT

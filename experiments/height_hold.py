@@ -28,6 +28,8 @@ from tdcr.plants.measurements import GroundTruth
 from tdcr.plants.robot import RobotConfig
 
 CONTROLLERS = ("pid", "mpc")
+#: a live robot's recording finishes a chunk at least this often (wall time): a kill loses at most this long
+LIVE_FLUSH_S = 0.5
 
 
 class TrialRejected(RuntimeError):
@@ -48,6 +50,23 @@ def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float
     from tdcr.ctrl.mpc import HeightMPC
 
     return HeightMPC(config, tendon=tendon, target_m=target_m, height_map=height_map, deadline=deadline, **(gains or {}))
+
+
+def hardware_env(config: RobotConfig, *, tendon: int, target_m: float, joint_model, calibration,
+                 hardware: dict | None = None, on_event=None, controller: str = "pid", model=None):
+    """The height-hold env on the real robot: a RobotPlant on the configured ports and the robot's own files."""
+    from tdcr.ctrl.env import TendonRobotEnv
+    from tdcr.plants.hardware.plant import RobotPlant
+
+    missing = [name for name, v in (("a joint model (--joint-model)", joint_model),
+                                    ("a calibration (--calibration)", calibration)) if v is None]
+    if controller == "mpc" and model is None:
+        missing.append("an identified model for the MPC (--model, tdcr identify)")
+    if missing:
+        raise ValueError(f"height hold: the hardware plant expects the robot's own files, got none of: {', '.join(missing)}")
+    plant = RobotPlant(config, on_event=on_event, **(hardware or {}))
+    return TendonRobotEnv("height", config=config, plant=plant, joint_model=joint_model, calibration=calibration,
+                          target_height_m=target_m, active_tendons=(tendon,))
 
 
 def _against_mocap(trace, truths: list, env, config: RobotConfig, seed: int, target_m: float, load_at_s,
@@ -88,19 +107,23 @@ def _against_mocap(trace, truths: list, env, config: RobotConfig, seed: int, tar
 def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, target_m: float = 0.040,
         load_at_s: float | None = 24.0, load_kg: float = 0.5, load_ramp_s: float = 0.5, tendon: int = 0,
         n_modules: int = 8, seed: int = 0, robot: int = 0, gains=None, model=None,
-        out: str | Path | None = "runs/height-hold.mcap", plot: bool = True, progress: bool = False, env=None) -> dict:
+        out: str | Path | None = "runs/height-hold.mcap", plot: bool = True, progress: bool = False, env=None,
+        config: RobotConfig | None = None, hardware: dict | None = None, joint_model=None, calibration=None,
+        on_event=None) -> dict:
     """Run one trial; return {"estimated": metrics, "true": metrics, ...} (units in the key names).
 
-    ``env``: an existing TendonRobotEnv to reuse; otherwise simulated robot ``robot``'s is made.
+    ``env``: an existing TendonRobotEnv to reuse; otherwise simulated robot ``robot``'s is made, or on
+    ``plant="hardware"`` the real robot's: ``config`` (its ``[hardware]`` table, overridden by ``hardware``:
+    ``servo_port``, ``sensor_port``, ``sensor_protocol``, ...), its ``joint_model`` and ``calibration``
+    (files made by ``tdcr train-joint-model`` / ``tdcr calibrate``); ``on_event`` is told the robot's
+    events (faults, watchdog stops, the prompt to hang the load).
     ``model``: the MPC's identified model (an IdentifiedModel or its file, ``tdcr identify``); default: the
-    simulated robot's, identified from its excitation through the fused observer.
+    simulated robot's, identified from its excitation through the fused observer (on hardware: required).
     """
-    from tdcr.plants.factory import PLANT_KINDS, make_plant
+    from tdcr.plants.factory import PLANT_KINDS
 
     if plant not in PLANT_KINDS:
         raise ValueError(f"height hold: expected plant one of {', '.join(PLANT_KINDS)}, got {plant!r}")
-    if plant == "hardware":
-        make_plant(plant, RobotConfig(n_modules=n_modules))  # refused, naming what is missing
     seed = check_seed(seed)
     robot = check_seed(robot, "robot")
     if controller != "mpc" and model is not None:
@@ -109,6 +132,10 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     n_modules = check_int(n_modules, "n_modules", 1, 64)
     protocol = HeightHoldProtocol(target_m=target_m, seconds=seconds, load_at_s=load_at_s, load_kg=load_kg,
                                   load_ramp_s=load_ramp_s)
+    if plant == "hardware" and env is None:
+        env = hardware_env(config or RobotConfig(n_modules=n_modules), tendon=tendon, target_m=target_m,
+                           joint_model=joint_model, calibration=calibration, hardware=hardware, on_event=on_event,
+                           controller=controller, model=model)
     import gymnasium as gym
 
     from tdcr.ctrl.identify import IdentifiedModel
@@ -119,7 +146,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     config = env.config
     height_map = None
     if controller == "mpc":
-        if model is None:
+        if model is None:  # (on hardware, hardware_env refused this already)
             model = sim_identified_model(config, robot=env.robot, tendon=tendon)
         elif not isinstance(model, IdentifiedModel):
             model = IdentifiedModel.load(model, config.n_modules)
@@ -128,7 +155,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         height_map = model.height_map
     # the simulated plant waits for the policy: an MPC solve that overruns its budget is kept (and counted),
     # so that a seeded run does not depend on the machine's load (docs/control.md)
-    policy = make_controller(controller, config, tendon, target_m, gains, height_map=height_map, deadline="count")
+    policy = make_controller(controller, config, tendon, target_m, gains, height_map=height_map,
+                             deadline="wall" if plant == "hardware" else "count")
     out_path = output_file(out, "out", suffix=".mcap") if out is not None else None
     png = plot_path(out_path) if plot and out_path is not None else None
     writer = None
@@ -143,7 +171,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     if out_path is not None:
         writer = RecordingWriter(out_path, {"experiment": "height-hold", "controller": controller, "seed": seed,
                                             "robot_toml": config.to_toml(), "source": plant,
-                                            "target_height_m": target_m, "load_at_s": load_at_s})
+                                            "target_height_m": target_m, "load_at_s": load_at_s},
+                                 flush_every_s=LIVE_FLUSH_S if plant == "hardware" else None)
     env.record_sink = sink
     bar = None
     if progress:
@@ -164,6 +193,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         if bar is not None:
             bar.close()
         env.record_sink = None
+        if plant == "hardware":
+            env.close()  # zero, torque off, ports closed: before anything else can go wrong
         if writer is not None:
             writer.close(ended)
             if ended != "completed" and png is not None:
@@ -181,6 +212,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
                  if np.all(np.isfinite(trace.h_scored_m)) else None),
         "solver": getattr(policy, "stats", None),
     }
+    if plant == "hardware":
+        result["robot"] = {"events": [f"{e.kind}: {e.message}" for e in env.plant.events], **env.plant.counters()}
     result["mocap"] = None
     if truths and len(trace.t_s) >= 3:
         result["mocap"], h_mocap = _against_mocap(trace, truths, env, config, seed, target_m, load_at_s, out_path)

@@ -23,9 +23,11 @@ from __future__ import annotations
 import fcntl
 import functools
 import json
+import math
 import os
 import signal
 import threading
+import time
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -260,9 +262,17 @@ class RecordingWriter:
     path : output file (.mcap)
     metadata : JSON-serializable run description (robot config, scenario, seed, ...)
     chunk_size : bytes per chunk; each finished chunk reaches the file at once
+    flush_every_s : also finish the chunk once this much wall time has passed since the last one (a live robot's
+        recording: a kill loses at most this long); None: by size only
     """
 
-    def __init__(self, path: str | Path, metadata: dict | None = None, *, chunk_size: int = 256 * 1024) -> None:
+    def __init__(self, path: str | Path, metadata: dict | None = None, *, chunk_size: int = 256 * 1024,
+                 flush_every_s: float | None = None) -> None:
+        if flush_every_s is not None and not (isinstance(flush_every_s, (int, float)) and flush_every_s > 0
+                                              and math.isfinite(flush_every_s)):
+            raise ValueError(f"recording: flush_every_s: expected a positive duration in s or None, got {flush_every_s!r}")
+        self.flush_every_s = flush_every_s
+        self._flushed_at = time.monotonic()
         self.path = output_file(path, "recording")
         if self.path.is_file() and not starts_with(self.path, MCAP_MAGIC):
             raise RecordingError(f"recording: expected to write a new recording or replace one, got {self.path}, an "
@@ -353,10 +363,14 @@ class RecordingWriter:
                                    sequence=self.count)
             self.count += 1
             self.last_t_s = record.t_s
+            if self.flush_every_s is not None and time.monotonic() - self._flushed_at >= self.flush_every_s:
+                self._mcap.flush()  # finish the chunk now: a kill loses at most flush_every_s
+                self._flushed_at = time.monotonic()
             pos = self._file.tell()
             if pos != self._flushed:  # a chunk was finished: hand it to the OS now
                 self._file.flush()
                 self._flushed = pos
+                self._flushed_at = time.monotonic()
         except OSError as err:
             raise self._located(err) from None
         if self._interrupted:  # Ctrl-C came while the record was written: raise it now that the record is whole

@@ -49,7 +49,7 @@ def _weights_digest(model: JointModel) -> str:
 def sim_joint_model(config: RobotConfig, *, poses: int = 6000, epochs: int = 60, seed: int = 0,
                     use_cache: bool = True) -> JointModel:
     """A joint model trained on the simulated rig of this robot (3 sessions, one held out)."""
-    path = cached_file("joint_model", config.to_toml(), poses, epochs, seed, 3)  # 3: every rig session spans the cap
+    path = cached_file("joint_model", config.robot_key(), poses, epochs, seed, 3)  # 3: every rig session spans the cap
     if use_cache and path.exists():
         return JointModel.load(path)
     try:
@@ -79,7 +79,7 @@ def record_session(scenario: str, config: RobotConfig, robot: int, seconds: floa
 def session_recordings(config: RobotConfig, robot: int, *, use_cache: bool = True):
     """(iron session, initialization window, loaded session) recordings of simulated robot ``robot``, made once
     and cached."""
-    key = (config.to_toml(), robot, IRON_SESSION_S, WINDOW_S, LOADED_S, SESSIONS_VERSION)
+    key = (config.robot_key(), robot, IRON_SESSION_S, WINDOW_S, LOADED_S, SESSIONS_VERSION)
     paths = []
     for k, (scenario, seconds) in enumerate((("iron-session", IRON_SESSION_S), ("init-window", WINDOW_S),
                                              ("loaded-session", LOADED_S))):
@@ -92,7 +92,7 @@ def session_recordings(config: RobotConfig, robot: int, *, use_cache: bool = Tru
 
 def sim_calibration(config: RobotConfig, model: JointModel, *, robot: int, use_cache: bool = True) -> RobotCalibration:
     """Robot ``robot``'s calibration: ``tdcr calibrate``'s function on its simulated sessions."""
-    path = cached_file("calibration", config.to_toml(), _weights_digest(model), robot, SESSIONS_VERSION,
+    path = cached_file("calibration", config.robot_key(), _weights_digest(model), robot, SESSIONS_VERSION,
                        CALIBRATION_VERSION)
     if use_cache and path.exists():
         return RobotCalibration.load(path, config.n_boards)
@@ -124,7 +124,7 @@ def excitation_records(config: RobotConfig, model: JointModel, calibration, *, r
 
 
 def _model_path(kind: str, config: RobotConfig, model: JointModel, robot: int, tendon: int):
-    return cached_file(kind, config.to_toml(), _weights_digest(model), robot, tendon, SESSIONS_VERSION, CALIBRATION_VERSION, 1)
+    return cached_file(kind, config.robot_key(), _weights_digest(model), robot, tendon, SESSIONS_VERSION, CALIBRATION_VERSION, 1)
 
 
 def _identified_models(config: RobotConfig, robot: int, tendon: int, model: JointModel | None,

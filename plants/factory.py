@@ -2,8 +2,9 @@
 
 ``make_plant("sim", config, robot=k, seed=s)`` is simulated robot ``k`` (its manufacturing
 spread fixed by ``k``; ``seed`` draws the noise and the power-up of one trial);
-``make_plant("hardware", config, ...)`` will be the real robot (Dynamixel servos and the sensor
-bus). Whatever the kind, a plant offers the same methods (:data:`PLANT_METHODS`) and emits the
+``make_plant("hardware", config, servo_port=..., sensor_port=...)`` is the real robot (the Dynamixel
+tendon servos and the sensing boards' stream, ``plants/hardware/plant.py``; the ports default to the
+robot TOML's ``[hardware]`` table), connected at its first ``reset``. Whatever the kind, a plant offers the same methods (:data:`PLANT_METHODS`) and emits the
 records of ``plants/measurements.py``; callers never look inside it.
 """
 
@@ -27,13 +28,15 @@ def make_plant(kind: str, config: RobotConfig, *, robot: int = 0, seed: int = 0,
     config : the robot
     robot : sim: which simulated robot (its manufacturing spread), the same across trials
     seed : sim: the trial's noise and power-up
-    options : passed to the plant (sim: ``planar``, ``obstacles``, ``truth_rate_hz`` ... of SimPlant)
+    options : passed to the plant (sim: ``planar``, ``obstacles``, ``truth_rate_hz`` ... of SimPlant; hardware:
+        ``servo_port``, ``sensor_port``, ``sensor_protocol``, ... of RobotPlant)
     """
     if kind not in PLANT_KINDS:
         raise ValueError(f"plant: expected one of {', '.join(PLANT_KINDS)}, got {kind!r}")
     if kind == "hardware":
-        raise ValueError("plant 'hardware': expected a robot driver, got none: the Dynamixel tendon drive and the "
-                         "sensor-bus stream are not built yet (use plant 'sim')")
+        from tdcr.plants.hardware.plant import RobotPlant
+
+        return RobotPlant(config, **options)
     robot = check_seed(robot, "robot")
     seed = check_seed(seed, "seed")
     from tdcr.plants.sim.plant import SimPlant

@@ -22,6 +22,8 @@ from tdcr.plants.config_io import ConfigError, bounds, dump_toml, from_mapping, 
 DEG = math.pi / 180.0
 #: the magnetometer's full scale (LIS3MDL at +-4 gauss): a reading at or past it is saturated
 MAG_FULL_SCALE_T = 400e-6
+#: the sensing boards' streams the host reads (docs/sensor-bus.md)
+SENSOR_PROTOCOLS = ("tdcr-bus", "modtenv1")
 
 
 @dataclass(frozen=True)
@@ -150,6 +152,43 @@ class RealismConfig:
 
 
 @dataclass(frozen=True)
+class HardwareConfig:
+    """The real robot's ports and servos (the ``[hardware]`` table of the robot TOML).
+
+    The defaults are the predecessor robot's: four XM540-W270-R on one bus at 57600 baud, IDs 10, 11, 12,
+    13 winding the tendons at +x, +y, -x, -y (tendon k of ``tendons`` sits at azimuth 2 pi k / 4, so
+    ``servo_ids[k]`` is tendon k's servo). ``servo_directions[k]`` is +1 where a positive Goal Velocity
+    winds tendon k in, -1 where the servo is mounted the other way round. A port left empty must be given
+    on the command line (``--servo-port``, ``--sensor-port``).
+    """
+
+    servo_port: str = ""
+    servo_baud: int = field(default=57600, metadata=bounds(9600, 4_500_000, unit="baud"))
+    servo_ids: tuple[int, ...] = field(default=(10, 11, 12, 13), metadata=bounds(0, 252))
+    servo_directions: tuple[int, ...] = field(default=(1, 1, 1, 1), metadata=bounds(-1, 1))
+    #: the XM540-W270-R's Model Number register
+    servo_model_number: int = field(default=1120, metadata=bounds(0, 65535))
+    sensor_port: str = ""
+    sensor_baud: int = field(default=921600, metadata=bounds(9600, 12_000_000, unit="baud"))
+    #: "tdcr-bus" (the binary sensor bus, docs/sensor-bus.md) or "modtenv1" (the predecessor's text rows)
+    sensor_protocol: str = "tdcr-bus"
+    #: the servos' own Bus Watchdog (register 98, 20 ms units): no instruction for this long stops them
+    bus_watchdog_s: float = field(default=0.5, metadata=bounds(0.02, 5.08, unit="s"))
+    #: the host's watchdog: no new command for this many control periods commands zero velocity
+    host_watchdog_periods: int = field(default=3, metadata=bounds(1, 1000))
+    #: this many failed exchanges in a row with the servos is a FAULT
+    fault_after_failed_exchanges: int = field(default=3, metadata=bounds(1, 1000))
+    #: attempts of every start-up and shutdown write before it is given up
+    retries: int = field(default=3, metadata=bounds(1, 100))
+    #: Present Current / Position / Velocity polling rate (the paper: 50 Hz)
+    poll_rate_hz: float = field(default=50.0, metadata=bounds(1.0, 1000.0, unit="Hz"))
+    #: on shutdown (also after an exception or Ctrl-C): torque off after the zero velocity
+    torque_off_on_shutdown: bool = True
+    #: the sensor stream silent for this long is a disconnect
+    sensor_silence_s: float = field(default=1.0, metadata=bounds(0.05, 60.0, unit="s"))
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """The whole robot: geometry, mechanics, tendons, spools, coil, sensors, bus.
 
@@ -206,14 +245,16 @@ class RobotConfig:
     sensors: SensorConfig = SensorConfig()
     bus: BusConfig = BusConfig()
     realism: RealismConfig = RealismConfig()
+    hardware: HardwareConfig = HardwareConfig()
 
     def __post_init__(self) -> None:
-        for section in ("tendons", "spool", "coil", "sensors", "bus", "realism"):
+        for section in ("tendons", "spool", "coil", "sensors", "bus", "realism", "hardware"):
             validate_fields(getattr(self, section), f"{section}.")
         validate_fields(self)
         self._check_geometry()
         self._check_schedule()
         self._check_limits()
+        self._check_hardware()
 
     def _check_geometry(self) -> None:
         """Parts that must fit together: the pivot chain, the disks, the neck, the holes, the coil, the chip."""
@@ -277,6 +318,20 @@ class RobotConfig:
                            f"coil.neighbour_field_T + 3 sensors.hard_iron_T below its {MAG_FULL_SCALE_T * 1e6:.0f} uT "
                            "full scale", self.coil.neighbour_field_T)
 
+    def _check_hardware(self) -> None:
+        """One servo per tendon, distinct IDs, directions of +-1, a protocol we read."""
+        hw, k = self.hardware, self.tendons.count
+        for name in ("servo_ids", "servo_directions"):
+            values = getattr(hw, name)
+            if len(values) != k or not all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+                raise _invalid(f"hardware.{name}", f"{k} integers, one per tendon (tendons.count)", list(values))
+        if len(set(hw.servo_ids)) != k:
+            raise _invalid("hardware.servo_ids", "distinct IDs", list(hw.servo_ids))
+        if any(d not in (-1, 1) for d in hw.servo_directions):
+            raise _invalid("hardware.servo_directions", "+1 or -1 per servo", list(hw.servo_directions))
+        if hw.sensor_protocol not in SENSOR_PROTOCOLS:
+            raise _invalid("hardware.sensor_protocol", f"one of {', '.join(SENSOR_PROTOCOLS)}", hw.sensor_protocol)
+
     # --- derived geometry ------------------------------------------------
     @property
     def pivot_spacing_m(self) -> float:
@@ -314,6 +369,11 @@ class RobotConfig:
 
     def to_toml(self) -> str:
         return dump_toml(self)
+
+    def robot_key(self) -> str:
+        """The TOML of the robot itself, without its ``[hardware]`` ports and servo IDs: what a file made for
+        this robot (a joint model, a calibration, a cache entry) depends on."""
+        return dump_toml(replace(self, hardware=HardwareConfig())).split("\n[hardware]\n")[0]
 
     def with_modules(self, n_modules: int) -> "RobotConfig":
         """The same robot with another number of modules (modularity)."""

@@ -147,9 +147,11 @@ class SimPlant:
         self.spools.set_goal_velocity(spool_velocity_rad_s)
 
     def set_torque_enabled(self, enabled: np.ndarray) -> None:
-        """Torque Enable per servo; a disabled spool is paid out freely by its tendon."""
+        """Torque Enable per servo; a disabled spool is paid out freely by its tendon. Writing the value a servo
+        holds already changes nothing (its set point is anchored only when its torque goes on)."""
+        was = self.spools.torque_enabled.copy()
         self.spools.set_torque_enabled(enabled)
-        self._spool_servo(self.spools.torque_enabled)
+        self._spool_servo(self.spools.torque_enabled, switched_on=self.spools.torque_enabled & ~was)
 
     def attach_tip_load(self, mass_kg: float | None = None) -> None:
         """Hang a load (default ``config.tip_load_kg``, 500 g) on the tip, at run time."""
@@ -195,8 +197,9 @@ class SimPlant:
         stretch = length_m - self.model.tendon_lengthspring[:, 1]
         return self.config.tendons.stiffness_N_per_m * np.maximum(stretch, 0.0)
 
-    def _spool_servo(self, enabled: np.ndarray) -> None:
-        """Torque Enable in the physics: the servo loop on, or off (then only backdrive friction)."""
+    def _spool_servo(self, enabled: np.ndarray, switched_on: np.ndarray | None = None) -> None:
+        """Torque Enable in the physics: the servo loop on, or off (then only backdrive friction); the servos
+        ``switched_on`` (default: all) hold where their spools are."""
         a = self.index.spool_actuators
         on = enabled.astype(float)
         self.model.actuator_gainprm[a, 0] = _model.SPOOL_KP_N_PER_M * on
@@ -206,7 +209,8 @@ class SimPlant:
         self._friction_N[self.index.spool_dof] = _model.BACKDRIVE_TENSION_N * (1.0 - on)
         self.model.dof_damping[:] = self._base_damping
         # a servo switched on holds where its spool is
-        self.data.act[self.model.actuator_actadr[a]] = self.data.qpos[self.index.spool_qpos]
+        anchor = np.ones(len(a), dtype=bool) if switched_on is None else np.asarray(switched_on, dtype=bool)
+        self.data.act[self.model.actuator_actadr[a][anchor]] = self.data.qpos[self.index.spool_qpos][anchor]
 
     def _simulate(self, t_end_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Step past ``t_end_s``; the sensor rows and their times, the last row of the previous chunk first.

@@ -109,7 +109,8 @@ def test_bad_arguments_and_actions_are_rejected():
         TendonRobotEnv(active_tendons=(5,))
     with pytest.raises(ValueError, match="expected plant one of sim, hardware or a plant object, got 'robot'"):
         TendonRobotEnv(plant="robot", observer="quaternion", n_modules=2)
-    with pytest.raises(ValueError, match="plant 'hardware': expected a robot driver, got none"):
+    with pytest.raises(ValueError, match=r"plant 'hardware' expects the robot TOML's \[hardware\] servo_port and "
+                                         "sensor_port, got none"):
         TendonRobotEnv(plant="hardware", observer="quaternion", n_modules=2)
     with pytest.raises(ValueError, match="the fused observer expects a joint model and a calibration"):
         TendonRobotEnv(n_modules=2)  # built directly: the files are not made behind the caller's back

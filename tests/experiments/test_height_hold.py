@@ -41,7 +41,8 @@ def test_bad_protocol_arguments_are_rejected():
         run(seconds=10.0, out=None)
     with pytest.raises(ValueError, match="expected plant one of sim, hardware, got 'robot'"):
         run(plant="robot", out=None)
-    with pytest.raises(ValueError, match="plant 'hardware': expected a robot driver, got none"):
+    with pytest.raises(ValueError, match="the hardware plant expects the robot's own files, got none of: a joint "
+                                         r"model \(--joint-model\), a calibration"):
         run(plant="hardware", out=None)
     with pytest.raises(ValueError, match="expected the load within the trial"):
         run(load_at_s=50.0, out=None)
