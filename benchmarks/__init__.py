@@ -23,6 +23,7 @@ REGISTRY: dict[str, tuple[str, str]] = {
     "env_steps_per_s": ("tdcr.benchmarks.control", "env_steps"),
     "vector_env_steps_per_s": ("tdcr.benchmarks.control", "vector_env_steps"),
     "long_run_rss_growth_mb": ("tdcr.benchmarks.memory", "long_run_rss"),
+    "hardware_loop_latency_ms_p99": ("tdcr.benchmarks.hardware", "hardware_loop_latency"),
 }
 
 

@@ -60,12 +60,14 @@ class InertialObserver:
         if not isinstance(record, AttitudeFrame):
             return None
         self._last_t = check_frame(record, self.n_boards, self._last_t)
-        good = check_quaternions(record.quat_xyzw) & np.all(np.isfinite(record.accel_S), axis=1)
+        good = np.all(np.isfinite(record.accel_S), axis=1)
+        if self.constrained:  # the unconstrained variant reads no attitude (it runs on boards that report none)
+            good &= check_quaternions(record.quat_xyzw)
         if self.a0 is None:
             if self._t0 is None:
                 self._t0 = record.t_s
-            if good.all():
-                self._window_a.append(record.accel_S)
+            if good[1:].all():  # the base board's reading is never used (p_0 = 0): a base without an IMU will do
+                self._window_a.append(np.where(good[:, None], record.accel_S, 0.0))
             if record.t_s - self._t0 < self.capture_s or not self._window_a:
                 return None
             self.a0 = np.mean(self._window_a, axis=0)
@@ -99,7 +101,8 @@ class InertialObserver:
         norms = np.linalg.norm(seg, axis=1, keepdims=True)
         u = np.where(norms > 1e-12, seg / np.maximum(norms, 1e-12), E_AXIS)
         health = np.full(n, int(Health.NO_MAGNETIC_FIX), dtype=np.int64)
-        health[~good[1:]] |= int(Health.BAD_QUATERNION)
+        if self.constrained:
+            health[~good[1:]] |= int(Health.BAD_QUATERNION)
         return Estimate(record.t_s, p, u, tip_height_m(u, self.L), health, np.zeros((n, 3, 3)), np.full(n, np.inf))
 
 

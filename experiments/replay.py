@@ -115,20 +115,23 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
     if same_power_up and calibration is None:
         raise ValueError("replay: same_power_up: expected a calibration (its q^0 and heading origins), got none")
     capture_s = 0.5
+    # a recording whose boards report no attitude (an imported log of the predecessor robot): no window either
+    attitude = not str(metadata.get("quaternions", "")).startswith("none")
     if score_from_s is None:  # a window only the magnetic variants have: theirs is not scored
-        score_from_s = capture_s + window_s if observer in ("fused", "magnetic") and not same_power_up else 0.0
+        window = observer in ("fused", "magnetic") and not same_power_up and attitude
+        score_from_s = capture_s + window_s if window else 0.0
     config = recording_config(metadata, path)
     model = cal = None
     if joint_model is not None:
-        from tdcr.estimation.joint_model import JointModel
+        from tdcr.estimation.joint_model import load_joint_model
 
-        model = JointModel.load(joint_model)
+        model = load_joint_model(joint_model)
     if calibration is not None:
         from tdcr.estimation.calibration import RobotCalibration
 
         cal = RobotCalibration.load(calibration, config.n_boards)
     opts = {"joint_model": model, "calibration": cal, "init_s": window_s, "same_power_up": same_power_up,
-            "headings": headings}
+            "headings": headings, "attitude": attitude}
     make_observer(observer, config, **opts)  # bad arguments fail before any reading
     last: dict = {}
 
@@ -192,7 +195,12 @@ def _replay(path: Path, f, size: int, metadata: dict, observer: str, joint_model
            "estimates_flagged": {k: v for k, v in last["flags"].items() if v}}
     if report.ended not in (None, "completed"):
         warnings.append(f"the run ended {report.ended}")
-    if out["estimates_flagged"].get("BAD_QUATERNION"):
+    if last["frames"] and last["estimates"] == 0:
+        quaternions = metadata.get("quaternions")
+        why = (f"the recording's boards report no attitude ({quaternions}): run the magnetic or accel variant"
+               if quaternions else "see the q^0 capture's problems, if any")
+        warnings.append(f"the {observer} observer gave no estimate from {last['frames']} attitude frames; {why}")
+    if out["estimates_flagged"].get("BAD_QUATERNION") and attitude:
         warnings.append(f"{out['estimates_flagged']['BAD_QUATERNION']} estimates held a board's last good attitude "
                         "(NaN or non-unit quaternions in the recording)")
     out["scored_from_s"] = score_from_s

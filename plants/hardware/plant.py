@@ -134,10 +134,10 @@ class RobotPlant:
         """The records up to and including the next attitude frame, in master time."""
         if self.fault is not None:
             raise self.fault
-        out: list[Record] = []
         limit_s = self.config.hardware.sensor_silence_s
         if self.sensor_protocol == "modtenv1":
             limit_s = max(limit_s, MODTENV1_SILENCE_S)
+        out: list[Record] = []
         while True:
             try:
                 item = self._queue.get(timeout=limit_s)

@@ -99,12 +99,12 @@ def test_a_fault_is_raised_again_and_only_zero_is_accepted_after_it(robot):
     robot.inject_servo_error(2, xm540.OVERHEATING_BIT)
     with pytest.raises(PlantFault, match=r"servo 12 \(tendon 2\) .* overheating"):
         for _ in range(50):
-            plant.next_frame()
+            list(plant.next_frame())
     plant.command(np.zeros(4))  # the env's stop after a fault: accepted, nothing to do
     with pytest.raises(PlantFault):
         plant.command(np.array([1.0, 0.0, 0.0, 0.0]))
     with pytest.raises(PlantFault):
-        plant.next_frame()
+        list(plant.next_frame())
     plant.close()
     assert servos_stopped(robot)
 
