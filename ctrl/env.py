@@ -217,9 +217,9 @@ class TendonRobotEnv(gym.Env):
         from pathlib import Path
 
         if isinstance(joint_model, (str, Path)):
-            from tdcr.estimation.joint_model import JointModel
+            from tdcr.estimation.joint_model import load_joint_model
 
-            joint_model = JointModel.load(joint_model)
+            joint_model = load_joint_model(joint_model)
         if isinstance(calibration, (str, Path)):
             from tdcr.estimation.calibration import RobotCalibration
 

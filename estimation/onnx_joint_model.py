@@ -30,9 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.estimation.joint_model import M_E
-
-#: that robot's sensor frame -> our board frame (kept equal to tdcr.plants.hardware.modtenv1.BOARD_FROM_SENSOR)
-BOARD_FROM_SENSOR = np.diag([1.0, -1.0, -1.0])
+from tdcr.plants.hardware.modtenv1 import BOARD_FROM_SENSOR  # that robot's sensor frame -> our board frame
 INPUT_NAME, OUTPUT_NAME = "input", "output"
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from tdcr.estimation.calibrate import calibrate_window, fit_iron_session
 from tdcr.estimation.calibration import CALIBRATION_KIND, RobotCalibration
-from tdcr.estimation.joint_model import JointModel
+from tdcr.estimation.joint_model import JointModel, load_joint_model
 from tdcr.experiments.recording import RecordingDamaged, RecordingError, RecordingReader
 from tdcr.experiments.replay import recording_config
 from tdcr.plants.files import check_replaceable, is_npz_artifact, output_file, require_file
@@ -69,7 +69,7 @@ def run(*, iron: str | Path, window: str | Path, joint_model: str | Path | Joint
     if out is not None:
         out_path = output_file(out, "out")
         check_replaceable(out_path, is_npz_artifact(CALIBRATION_KIND))
-    model = joint_model if isinstance(joint_model, JointModel) else JointModel.load(joint_model)
+    model = load_joint_model(joint_model) if isinstance(joint_model, (str, Path)) else joint_model
     warnings: list[str] = []
     iron_records, iron_meta = read_session(iron, "iron session", warnings)
     window_records, window_meta = read_session(window, "initialization window", warnings)

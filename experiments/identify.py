@@ -16,7 +16,7 @@ import numpy as np
 from tdcr.ctrl.identify import MODEL_KIND, IdentifiedModel, excitation_data, identify, run_excitation
 from tdcr.estimation.calibration import RobotCalibration
 from tdcr.estimation.fused import FusedObserver
-from tdcr.estimation.joint_model import JointModel
+from tdcr.estimation.joint_model import load_joint_model
 from tdcr.experiments.calibrate import read_session
 from tdcr.experiments.recording import RecordingWriter
 from tdcr.experiments.replay import recording_config
@@ -65,7 +65,7 @@ def run(*, out: str | Path, plant: str | None = "sim", recording: str | Path | N
     if png is not None:
         check_replaceable(output_file(png, "out"), PNG_MAGIC)
     record_path = output_file(record, "record", suffix=".mcap") if record is not None else None
-    model = JointModel.load(joint_model) if isinstance(joint_model, (str, Path)) else joint_model
+    model = load_joint_model(joint_model) if isinstance(joint_model, (str, Path)) else joint_model
     truth_model = None
     warnings: list[str] = []
     if recording is not None:

@@ -27,7 +27,7 @@ import numpy as np
 
 from tdcr.ctrl.identify import IdentifiedModel, excitation_data, identify, run_excitation
 from tdcr.estimation.calibration import RobotCalibration
-from tdcr.estimation.joint_model import JointModel, joint_geometry
+from tdcr.estimation.joint_model import JointModel, joint_geometry, load_joint_model
 from tdcr.plants.files import cached_file
 from tdcr.plants.robot import RobotConfig
 
@@ -215,7 +215,7 @@ def make_env(**kwargs):
     plant = kwargs.get("plant", "sim")
     observer = kwargs.get("observer", "fused")
     if isinstance(kwargs.get("joint_model"), (str, Path)):  # files given as paths: loaded here, as the env would
-        kwargs["joint_model"] = JointModel.load(kwargs["joint_model"])
+        kwargs["joint_model"] = load_joint_model(kwargs["joint_model"])
     if plant == "sim":
         config = kwargs.get("config") or RobotConfig(**({"n_modules": kwargs["n_modules"]} if kwargs.get("n_modules") else {}))
         robot = kwargs.get("robot", 0)

@@ -372,8 +372,8 @@ class TendonDrive:
         if len(missing) == len(self.ids):
             found = self._answering_baud()
             if found is not None:
-                warnings.warn(f"servos: none answered at {self.baud} baud but they answer at {found}: set --baud "
-                              f"{found} (or servo_baud in the robot TOML)", RuntimeWarning, stacklevel=3)
+                warnings.warn(f"servos: none answered at {self.baud} baud but they answer at {found}: use {found} "
+                              "(--baud, --servo-baud, or servo_baud in the robot TOML)", RuntimeWarning, stacklevel=3)
                 self._port.setBaudRate(self.baud)
         return missing
 

@@ -29,7 +29,7 @@ from typing import Callable
 import numpy as np
 
 from tdcr.plants.hardware.dynamixel import ServoEvent, ServoFault, TendonDrive
-from tdcr.plants.measurements import AttitudeFrame, Record, SpoolState
+from tdcr.plants.measurements import AttitudeFrame, Record
 from tdcr.plants.robot import RobotConfig
 
 #: the predecessor's controller prints a cycle (every joint's coil once, ~1 s) before its rows: a longer silence

@@ -2,7 +2,6 @@
 mid-run), tdcr import-log. Each runs as a user runs it, in its own process, against emulators on ptys."""
 
 import json
-import os
 import signal
 import subprocess
 import sys

@@ -8,7 +8,6 @@ the same trial seed but not the same bits: over the ptys a command reaches the p
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys

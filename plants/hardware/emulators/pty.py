@@ -14,6 +14,10 @@ import termios
 import tty
 
 
+#: termios speed codes -> bit/s
+_SPEEDS = {getattr(termios, name): int(name[1:]) for name in dir(termios) if name[0] == "B" and name[1:].isdigit()}
+
+
 class PseudoTerminal:
     """One pty pair in raw mode (no echo, no line discipline), its master end non-blocking.
 
@@ -55,6 +59,16 @@ class PseudoTerminal:
             return 0
         except OSError:
             return 0
+
+    def line_baud(self) -> int | None:
+        """The bit rate the client set on the line (a pty carries no bits, but it keeps the client's setting), or
+        None once closed."""
+        if self.closed:
+            return None
+        try:
+            return _SPEEDS.get(termios.tcgetattr(self.master_fd)[5])
+        except termios.error:
+            return None
 
     def close(self) -> None:
         """Unplug: close both ends (the client's next read fails)."""

@@ -141,7 +141,8 @@ class ServoBusEmulator:
     Parameters
     ----------
     ids : the servos' IDs (0..252, distinct)
-    baud : the bit rate they are configured for (stored in Baud Rate(8); a pty has no bit rate)
+    baud : the bit rate they are configured for (Baud Rate(8)); a client whose line is set to another rate is
+        not answered (the pty keeps the client's setting, though it carries no bits)
     backend : the physics (:class:`ServoBackend`); :class:`KinematicServos` by default
     firmware : Firmware Version(6) reported by PING and READ
 
@@ -174,6 +175,7 @@ class ServoBusEmulator:
         self._rng: np.random.Generator | None = None
         self._pending: list[bytes] = []
         self.replies_sent = 0
+        self.wrong_baud_bytes = 0
         self.replies_dropped = 0
         self.replies_corrupted = 0
 
@@ -281,6 +283,9 @@ class ServoBusEmulator:
     def _run(self) -> None:
         while not self._stop.is_set() and not self._pty.closed:
             data = self._pty.read(0.002)
+            if data and self._pty.line_baud() not in (None, self.baud):
+                self.wrong_baud_bytes += len(data)  # at another bit rate the servos hear only noise
+                continue
             with self._lock:
                 for packet in self._parser.feed(data) if data else ():
                     self._handle(packet)

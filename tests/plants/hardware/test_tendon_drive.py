@@ -259,3 +259,15 @@ def test_the_servo_line_going_away_is_a_fault_not_a_hang(emu):
     with pytest.raises(ServoFault):
         d.command(np.zeros(4))
     d.close()  # the stop cannot reach the servos: kept as events, not raised
+
+
+def test_servos_at_another_baud_rate_are_found_and_named():
+    with ServoBusEmulator(IDS, baud=1_000_000) as emu:
+        with pytest.warns(RuntimeWarning, match="none answered at 57600 baud but they answer at 1000000: use 1000000"):
+            with pytest.raises(ServoFault, match="got no answer from 10 \\(tendon 0\\), 11"):
+                make_drive(emu, retries=1).open()
+        assert emu.wrong_baud_bytes > 0
+        d = TendonDrive(CONFIG.hardware, CONFIG.spool, port=emu.port, baud=1_000_000)
+        d.open()
+        assert d.poll() is not None
+        d.close()
