@@ -107,7 +107,7 @@ def test_record_writes_the_raw_streams_and_a_kill_loses_at_most_the_last_second(
         proc = subprocess.Popen(CLI + ["record", "--servo-port", robot.servo_port, "--sensor-port", robot.sensor_port,
                                        "--modules", "3", "--seconds", "60", "--out", str(tmp_path / "killed.mcap")],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        while robot.sim_time_s < 4.0:
+        while robot.sim_time_s < 2.5:  # before the first 256 KiB chunk fills (~3.5 s of this robot's records)
             time.sleep(0.01)
         killed_at_s = robot.sim_time_s
         proc.send_signal(signal.SIGKILL)
@@ -115,7 +115,7 @@ def test_record_writes_the_raw_streams_and_a_kill_loses_at_most_the_last_second(
     partial = tmp_path / "killed.mcap.partial"
     assert not (tmp_path / "killed.mcap").exists() and partial.exists()
     rec = read_recording(partial)
-    assert rec.report.truncated and not rec.report.corrupt
+    assert rec.report.truncated and not rec.report.corrupt and rec.records
     last = max(r.t_s for r in rec.records)
     assert killed_at_s - last < 1.0, f"the kill lost {killed_at_s - last:.2f} s of the recording"
 

@@ -87,6 +87,36 @@ def test_a_killed_run_leaves_a_readable_partial_file(tmp_path):
     assert np.all(np.diff(t) >= 0)
 
 
+def test_a_live_recording_killed_loses_at_most_its_flush_interval(tmp_path):
+    """A robot's recording at a slow rate (a chunk would take minutes to fill): flush_every_s finishes the chunk
+    anyway, so a kill loses at most that long."""
+    path = tmp_path / "live.mcap"
+    script = textwrap.dedent(f"""
+        import time
+        import numpy as np
+        from tdcr.experiments.recording import RecordingWriter
+        from tdcr.plants.measurements import SpoolState
+        w = RecordingWriter({str(path)!r}, flush_every_s=0.5)
+        t0 = time.monotonic()
+        while True:
+            t = time.monotonic() - t0
+            w.write(SpoolState(t, np.zeros(4), np.zeros(4), np.zeros(4), np.ones(4, dtype=bool)))
+            print(f"{{t:.3f}}", flush=True)
+            time.sleep(0.02)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        while float(proc.stdout.readline()) < 2.0:
+            pass
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    written_s = 2.0  # at least this much had been written when the kill came
+    rec = read_recording(partial_path(path))
+    assert rec.report.truncated and rec.records
+    assert written_s - rec.records[-1].t_s < 0.5 + 0.1
+
+
 def test_a_second_writer_to_the_same_path_is_refused_and_the_first_keeps_its_file(tmp_path, records):
     path = tmp_path / "run.mcap"
     first = RecordingWriter(path, {"writer": 1})

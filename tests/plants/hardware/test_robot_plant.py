@@ -33,7 +33,8 @@ def make_env(emu, **kw):
 
 
 def test_the_env_runs_on_the_robot_plant_and_the_spools_follow_the_commands(robot):
-    env, plant = make_env(robot)
+    seen = []
+    env, plant = make_env(robot, record_sink=seen.append)
     obs, _ = env.reset(seed=0)
     h0 = float(obs["tip_height_m"][0])
     for _ in range(60):
@@ -47,6 +48,12 @@ def test_the_env_runs_on_the_robot_plant_and_the_spools_follow_the_commands(robo
     assert c["crc_errors"] == 0 and c["dropped_packets"] == 0 and c["frames"] > 60
     assert np.isfinite(c["clock_offset_s"])
     assert len(plant.latencies_s) >= 60 and np.median(plant.latencies_s) < 0.05
+    # every record in master time: the servos' states (host-stamped) moved onto the stream's clock
+    frames = np.array([r.t_s for r in seen if isinstance(r, AttitudeFrame)])
+    spools = np.array([r.t_s for r in seen if isinstance(r, SpoolState)])
+    assert len(frames) > 60 and len(spools) > 0.8 * CONFIG.hardware.poll_rate_hz * (frames.max() - frames.min())
+    gap_s = np.abs(spools[:, None] - frames[None, :]).min(axis=1)
+    assert gap_s.max() < 0.1 and spools.min() > frames.min() - 0.5 and spools.max() < frames.max() + 0.1
     env.close()
     assert servos_stopped(robot)  # close: zero, then torque off
 

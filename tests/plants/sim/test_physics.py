@@ -187,3 +187,19 @@ def test_present_current_reads_the_tendon_tension_of_torque_on_servos(config):
     assert np.mean(current[:, 0]) * sp.torque_constant_Nm_per_A / sp.radius_m == pytest.approx(tension[0], rel=0.1)
     np.testing.assert_array_equal(current[:, 1:], 0.0)
     np.testing.assert_allclose(current[:, 0] / sp.current_unit_A, np.round(current[:, 0] / sp.current_unit_A), atol=1e-9)
+
+
+def test_writing_torque_on_to_a_servo_that_holds_it_changes_nothing(config):
+    """Torque Enable written again (a driver that repeats its settings, the servo emulator on every goal) leaves a
+    winding servo winding: only a servo switched on anchors its set point where its spool is."""
+    twice, once = SimPlant(config, seed=5), SimPlant(config, seed=5)
+    for plant in (twice, once):
+        plant.set_torque_enabled([True, False, False, False])
+        plant.command([1.5, 0.0, 0.0, 0.0])
+    for _ in range(40):  # every 50 ms, as the emulator's servos pass each goal on
+        twice.set_torque_enabled([True, False, False, False])
+        twice.run_until(twice.time_s + 0.05)
+    once.run_until(twice.time_s)
+    a, b = last_truth(twice.run_until(twice.time_s + 0.01)), last_truth(once.run_until(once.time_s + 0.01))
+    assert a.tip_height_m(config.pivot_spacing_m) > 0.01  # it wound in
+    np.testing.assert_allclose(a.backbone_W, b.backbone_W, atol=1e-4)
