@@ -35,7 +35,7 @@ def run(*, config: RobotConfig | None = None, seed: int = 0, robot: int = 0, spe
     """Start the emulated robot; call ``on_ready(info)`` with the ports (and files) once both ptys are open;
     return when ``seconds`` have passed (None: never, until Ctrl-C) or the simulation failed."""
     from tdcr.ctrl.env import episode_plant_seed
-    from tdcr.experiments.recording import RecordingWriter
+    from tdcr.experiments.recording import RecordingWriter, ended_by
     from tdcr.plants.checks import check_seed
     from tdcr.plants.files import output_file
     from tdcr.plants.hardware.emulators.robot import EmulatedRobot
@@ -67,7 +67,7 @@ def run(*, config: RobotConfig | None = None, seed: int = 0, robot: int = 0, spe
                 writer.write(truths.get())
             time.sleep(0.05)
     except BaseException as err:
-        ended = "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
+        ended = ended_by(err)
         raise
     finally:
         emulator.close()

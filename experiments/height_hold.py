@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.plants.checks import check_int, check_seed
-from tdcr.experiments.recording import RecordingWriter, plot_path
+from tdcr.experiments.recording import RecordingWriter, ended_by, plot_path
 from tdcr.plants.files import output_file
 from tdcr.ctrl.protocol import HeightHoldProtocol, run_height_hold
 from tdcr.ctrl.step_response import height_hold_metrics
@@ -185,9 +185,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         (trace,) = run_height_hold(envs, [policy], protocol, seed=seed, tendon=tendon, scored_height=true_tip_height,
                                    progress=(lambda t: bar.update(round(t, 1) - bar.n)) if bar else None)
     except BaseException as err:
-        ended = "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
-        if writer is not None and writer.count:
-            err.add_note(f"the recording so far is in {writer.path}")
+        ended = ended_by(err, writer)
         raise
     finally:
         if bar is not None:

@@ -18,7 +18,7 @@ from tdcr.estimation.calibration import RobotCalibration
 from tdcr.estimation.fused import FusedObserver
 from tdcr.estimation.joint_model import load_joint_model
 from tdcr.experiments.calibrate import read_session
-from tdcr.experiments.recording import RecordingWriter
+from tdcr.experiments.recording import RecordingWriter, ended_by
 from tdcr.experiments.replay import recording_config
 from tdcr.plants.checks import check_int, check_seed
 from tdcr.plants.files import PNG_MAGIC, check_replaceable, is_npz_artifact, output_file
@@ -101,7 +101,7 @@ def run(*, out: str | Path, plant: str | None = "sim", recording: str | Path | N
         try:
             records = run_excitation(env, tendon=tendon, seed=seed)
         except BaseException as err:
-            ended = "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
+            ended = ended_by(err)
             raise
         finally:
             if writer is not None:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from tdcr.experiments.height_hold import LIVE_FLUSH_S
-from tdcr.experiments.recording import RecordingWriter
+from tdcr.experiments.recording import RecordingWriter, ended_by
 from tdcr.plants.files import output_file
 from tdcr.plants.hardware.plant import RobotPlant
 from tdcr.plants.measurements import AttitudeFrame, MagRound, SpoolState
@@ -62,9 +62,7 @@ def run(*, config: RobotConfig | None = None, seconds: float, out: str | Path, t
                 on_status(status_line(counts, time.monotonic() - t0, plant))
                 next_status += status_every_s
     except BaseException as err:
-        ended = "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
-        if writer is not None and writer.count:
-            err.add_note(f"the recording so far is in {writer.path}")
+        ended = ended_by(err, writer)
         raise
     finally:
         plant.close()

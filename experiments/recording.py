@@ -231,6 +231,14 @@ def _codec(topic: str, *, decode: bool) -> tuple[type, Any]:
     return cls, (generate_dynamic if decode else serialize_dynamic)(datatype, text)[datatype]
 
 
+def ended_by(err: BaseException, writer: "RecordingWriter | None" = None) -> str:
+    """What ``RecordingWriter.close`` records of a run that ``err`` stopped ("interrupted" for Ctrl-C, else the
+    error); when the writer holds records, ``err`` gets a note of where they are."""
+    if writer is not None and writer.count:
+        err.add_note(f"the recording so far is in {writer.path}")
+    return "interrupted" if isinstance(err, KeyboardInterrupt) else f"error: {type(err).__name__}: {err}"
+
+
 def partial_path(path: Path) -> Path:
     """Where a recording is written until it is closed: ``<path>.partial``."""
     return path.with_name(path.name + ".partial")

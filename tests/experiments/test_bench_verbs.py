@@ -27,6 +27,16 @@ def stopped(emu, ids=IDS) -> bool:
     return all(emu.register_value(i, "Goal Velocity") == 0 and emu.register_value(i, "Torque Enable") == 0 for i in ids)
 
 
+def start_jog(emu, tendon: int):
+    """A 20 s jog of one tendon in its own process, returned once its servo turns."""
+    proc = subprocess.Popen(CLI + ["jog", "--servo-port", emu.port, "--tendon", str(tendon), "--velocity", "1",
+                                   "--seconds", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    while emu.register_value(IDS[tendon], "Goal Velocity") == 0:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.01)
+    return proc
+
+
 def test_servos_reports_every_servo_and_fails_on_a_missing_or_faulted_one():
     with ServoBusEmulator(IDS, backend=KinematicServos({12: 9000})) as emu:
         ok = tdcr("servos", "--servo-port", emu.port, "--json")
@@ -62,10 +72,7 @@ def test_jog_turns_one_spool_and_leaves_every_servo_stopped():
 
 def test_a_fault_during_a_jog_stops_every_servo_and_names_the_servo_and_its_error():
     with ServoBusEmulator(IDS) as emu:
-        proc = subprocess.Popen(CLI + ["jog", "--servo-port", emu.port, "--tendon", "2", "--velocity", "1",
-                                       "--seconds", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        while emu.register_value(12, "Goal Velocity") == 0:
-            time.sleep(0.01)
+        proc = start_jog(emu, 2)
         emu.inject_hardware_error(12, xm540.ELECTRICAL_SHOCK_BIT)
         _, err = proc.communicate(timeout=20)
         assert proc.returncode == 5
@@ -76,10 +83,7 @@ def test_a_fault_during_a_jog_stops_every_servo_and_names_the_servo_and_its_erro
 
 def test_ctrl_c_stops_a_jog_safely():
     with ServoBusEmulator(IDS) as emu:
-        proc = subprocess.Popen(CLI + ["jog", "--servo-port", emu.port, "--tendon", "0", "--velocity", "1",
-                                       "--seconds", "20"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        while emu.register_value(10, "Goal Velocity") == 0:
-            time.sleep(0.01)
+        proc = start_jog(emu, 0)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=20)
         assert proc.returncode == 130 and "interrupted" in err
