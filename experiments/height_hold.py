@@ -52,6 +52,11 @@ def make_controller(name: str, config: RobotConfig, tendon: int, target_m: float
     return HeightMPC(config, tendon=tendon, target_m=target_m, height_map=height_map, deadline=deadline, **(gains or {}))
 
 
+def robot_log(plant) -> dict:
+    """A RobotPlant's events (faults, watchdog stops, prompts) and its stream's counters and clock offset."""
+    return {"events": [f"{e.kind}: {e.message}" for e in plant.events], **plant.counters()}
+
+
 def hardware_env(config: RobotConfig, *, tendon: int, target_m: float, joint_model, calibration,
                  hardware: dict | None = None, on_event=None, controller: str = "pid", model=None):
     """The height-hold env on the real robot: a RobotPlant on the configured ports and the robot's own files."""
@@ -184,6 +189,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
     try:
         (trace,) = run_height_hold(envs, [policy], protocol, seed=seed, tendon=tendon, scored_height=true_tip_height,
                                    progress=(lambda t: bar.update(round(t, 1) - bar.n)) if bar else None)
+        if trace.terminated and str(trace.terminated_because).startswith("plant fault"):
+            ended = trace.terminated_because  # the recording says the robot stopped the trial, and why
     except BaseException as err:
         ended = ended_by(err, writer)
         raise
@@ -194,8 +201,8 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         if plant == "hardware":
             env.close()  # zero, torque off, ports closed: before anything else can go wrong
         if writer is not None:
-            writer.close(ended)
-            if ended != "completed" and png is not None:
+            writer.close(ended, robot_log(env.plant) if plant == "hardware" else None)
+            if ended != "completed" and not ended.startswith("plant fault") and png is not None:
                 png.unlink(missing_ok=True)  # the figure of the recording this run replaced
     if trace.rejected:
         raise TrialRejected(f"height hold: expected the initial height within {1e3 * protocol.reject_above_m:.0f} mm "
@@ -211,7 +218,7 @@ def run(*, controller: str = "pid", plant: str = "sim", seconds: float = 40.0, t
         "solver": getattr(policy, "stats", None),
     }
     if plant == "hardware":
-        result["robot"] = {"events": [f"{e.kind}: {e.message}" for e in env.plant.events], **env.plant.counters()}
+        result["robot"] = robot_log(env.plant)
     result["mocap"] = None
     if truths and len(trace.t_s) >= 3:
         result["mocap"], h_mocap = _against_mocap(trace, truths, env, config, seed, target_m, load_at_s, out_path)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr.experiments.height_hold import LIVE_FLUSH_S
+from tdcr.experiments.height_hold import LIVE_FLUSH_S, robot_log
 from tdcr.experiments.recording import RecordingWriter, ended_by
 from tdcr.plants.files import output_file
 from tdcr.plants.hardware.plant import RobotPlant
@@ -28,8 +28,10 @@ def status_line(counts: dict, elapsed_s: float, plant: RobotPlant) -> str:
     errors = {k: c.get(k, 0) for k in ("crc_errors", "cobs_errors", "dropped_packets", "incomplete_sweeps",
                                        "malformed_rows", "records_dropped")}
     shown = ", ".join(f"{k} {v}" for k, v in errors.items() if k in c or v)
+    offset = c["clock_offset_s"]
     return (f"{elapsed_s:6.1f} s  attitude {rate['attitude']:5.1f} Hz  mag {rate['mag']:5.1f} Hz  "
-            f"spools {rate['spools']:5.1f} Hz  |  {shown}  servo events {c['servo_events']}")
+            f"spools {rate['spools']:5.1f} Hz  |  {shown}  servo events {c['servo_events']}  |  clock offset "
+            + (f"{offset:.4f} s" if np.isfinite(offset) else "not yet"))
 
 
 def run(*, config: RobotConfig | None = None, seconds: float, out: str | Path, torque: bool = False,
@@ -67,6 +69,5 @@ def run(*, config: RobotConfig | None = None, seconds: float, out: str | Path, t
     finally:
         plant.close()
         if writer is not None:
-            writer.close(ended)
-    return {"out": str(path), "seconds": seconds, "records": sum(counts.values()), **counts,
-            "stream": plant.counters(), "events": [f"{e.kind}: {e.message}" for e in plant.events]}
+            writer.close(ended, robot_log(plant))
+    return {"out": str(path), "seconds": seconds, "records": sum(counts.values()), **counts, "robot": robot_log(plant)}

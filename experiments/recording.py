@@ -389,20 +389,21 @@ class RecordingWriter:
         for r in records:
             self.write(r)
 
-    def close(self, ended: str = "completed") -> Path | None:
+    def close(self, ended: str = "completed", log: dict | None = None) -> Path | None:
         """Finish the file (with its end-of-run record), fsync it and rename it onto ``path``; a run that ``ended``
-        otherwise than "completed" before writing a record leaves no file (and returns None)."""
+        otherwise than "completed" before writing a record leaves no file (and returns None). ``log``: what the
+        run kept besides its records (JSON; a robot's events and error counters), in the end-of-run record."""
         if self.closed:
             return self.path
         held, self._interrupted = self._interrupted, False
         try:
-            return self._finish(ended)
+            return self._finish(ended, log)
         finally:
             self._release_interrupt()
             if held:  # a Ctrl-C that came after the last record: the file is finished, the run still stops
                 raise KeyboardInterrupt
 
-    def _finish(self, ended: str) -> Path | None:
+    def _finish(self, ended: str, log: dict | None = None) -> Path | None:
         if ended != "completed" and self.count == 0:  # a run that failed before recording anything
             self._abandon()  # leaves the file at path (a previous run's) as it was
             return None
@@ -410,7 +411,7 @@ class RecordingWriter:
         try:
             self._mcap.flush()  # the last chunk first: the end-of-run record follows every record
             self._mcap.add_metadata(END_NAME, _sealed({"records": self.count, "last_t_s": self.last_t_s,
-                                                       "ended": ended}))
+                                                       "ended": ended, **({"log": log} if log else {})}))
             self._mcap.finish()
             self._file.flush()
             os.fsync(self._file.fileno())
@@ -452,6 +453,7 @@ class ReadReport:
     records: int = 0                  # records returned
     expected_records: int | None = None   # from the end-of-run record
     ended: str | None = None          # "completed", "interrupted", "error: ..." (None: no end record read)
+    log: dict = field(default_factory=dict)   # what the run kept besides its records (a robot's events, counters)
     ignored_topics: set[str] = field(default_factory=set)
     more_damage: int = 0              # damaged places found beyond the first MAX_DAMAGE
     digest: int = 0                   # CRC-32 over the CRCs of the chunks read, in order (the content read)
@@ -682,6 +684,7 @@ class RecordingReader:
             if rep.expected_records is not None:
                 raise RecordingError("a second end-of-run record")
             rep.expected_records, rep.ended = count, ended
+            rep.log = end.get("log") if isinstance(end.get("log"), dict) else {}
         except RecordingError as err:
             rep.add(Damage(item.offset, "corrupt", f"end-of-run record: {err}"))
 

@@ -104,7 +104,10 @@ def test_record_writes_the_raw_streams_and_a_kill_loses_at_most_the_last_second(
         assert rec.complete and rec.metadata["experiment"] == "record"
         kinds = {k: sum(isinstance(r, k) for r in rec.records) for k in (AttitudeFrame, MagRound, SpoolState)}
         assert kinds[AttitudeFrame] == summary["attitude"] > 40 and kinds[MagRound] > 0 and kinds[SpoolState] > 40
-        assert summary["stream"]["crc_errors"] == 0
+        assert summary["robot"]["crc_errors"] == 0
+        log = rec.report.log  # the robot's counters, clock offset and events, kept in the end-of-run record
+        assert log["frames"] == summary["attitude"] and log["crc_errors"] == 0 and log["events"] == []
+        assert log["clock_offset_s"] == summary["robot"]["clock_offset_s"] > 0
         assert all(not s.torque_enabled.any() for s in rec.records if isinstance(s, SpoolState))  # torque off
 
     with EmulatedRobot(config, seed=2) as robot:

@@ -11,6 +11,7 @@ import json
 import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 
@@ -71,3 +72,31 @@ def test_the_height_hold_over_the_ptys_matches_the_direct_simulation(tmp_path):
     h = np.array([g.tip_height_m(0.029) for g in truth])
     hold = (t >= 14.0) & (t < 24.0)
     assert hold.sum() > 900 and abs(1e3 * np.mean(h[hold]) - est["hold_mean_mm"]) < 2.0
+
+
+def test_ctrl_c_in_a_hardware_height_hold_stops_the_servos_and_keeps_the_recording(tmp_path):
+    from tdcr.experiments.recording import read_recording
+
+    emu, ports = start_emulator(tmp_path, "--modules", "3", "--no-load")
+    try:
+        hh = subprocess.Popen(CLI + ["height-hold", "--plant", "hardware", "--modules", "3",
+                                     "--servo-port", ports["servo_port"], "--sensor-port", ports["sensor_port"],
+                                     "--joint-model", ports["joint_model"], "--calibration", ports["calibration"],
+                                     "--out", str(tmp_path / "hw.mcap")], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "hw.mcap.partial").exists() or (tmp_path / "hw.mcap.partial").stat().st_size < 20_000:
+            assert time.monotonic() < deadline and hh.poll() is None, hh.communicate()
+            time.sleep(0.1)
+        hh.send_signal(signal.SIGINT)
+        _, err = hh.communicate(timeout=30)
+        servos = subprocess.run(CLI + ["servos", "--servo-port", ports["servo_port"], "--json"], capture_output=True,
+                                text=True, timeout=30)
+    finally:
+        stop(emu)
+    assert hh.returncode == 130 and "interrupted" in err and "hw.mcap" in err
+    report = json.loads(servos.stdout)
+    assert all(s["torque_enable"] == 0 for s in report["servos"])  # torque off on the way out
+    rec = read_recording(tmp_path / "hw.mcap")
+    assert rec.complete and rec.report.ended == "interrupted" and len(rec.records) > 100
+    assert rec.report.log["frames"] > 10 and "clock_offset_s" in rec.report.log
