@@ -4,8 +4,9 @@
 spread fixed by ``k``; ``seed`` draws the noise and the power-up of one trial);
 ``make_plant("hardware", config, servo_port=..., sensor_port=...)`` is the real robot (the Dynamixel
 tendon servos and the sensing boards' stream, ``plants/hardware/plant.py``; the ports default to the
-robot TOML's ``[hardware]`` table), connected at its first ``reset``. Whatever the kind, a plant offers the same methods (:data:`PLANT_METHODS`) and emits the
-records of ``plants/measurements.py``; callers never look inside it.
+robot TOML's ``[hardware]`` table), connected at its first ``reset``. Whatever the kind, a plant offers
+the same methods (:data:`PLANT_METHODS`) and emits the records of ``plants/measurements.py``; callers
+never look inside it.
 """
 
 from __future__ import annotations
