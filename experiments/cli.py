@@ -134,8 +134,8 @@ def _cmd_height_hold(args: argparse.Namespace) -> int:
                   model=args.model, n_modules=args.modules or 8, **extra)
     fault = summary["terminated"] and str(summary["terminated_because"]).startswith("plant fault")
     if fault:
-        print(f"tdcr height-hold: error: the robot faulted ({summary['terminated_because']}); the servos were "
-              "commanded to zero with torque off; the recording so far is kept", file=sys.stderr)
+        print(f"tdcr height-hold: error: the robot faulted ({summary['terminated_because']}); the recording so "
+              "far is kept", file=sys.stderr)
     if args.json:
         print(json.dumps(_finite(summary), allow_nan=False))
         return EXIT_FAULT if fault else 0
@@ -586,10 +586,9 @@ def main(argv: list[str] | None = None) -> int:
     except FloatingPointError as err:  # the physics diverged; what was recorded is kept and closed
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)
         return EXIT_DIVERGED
-    except _robot_faults() as err:  # the servos were stopped (zero, torque off) on the way out
+    except _robot_faults() as err:  # the message says what the stop achieved (nothing driven: nothing to stop)
         notes = "; ".join(getattr(err, "__notes__", []))
-        print(f"tdcr {args.verb}: error: {err}; the servos were commanded to zero with torque off"
-              + (f"; {notes}" if notes else ""), file=sys.stderr)
+        print(f"tdcr {args.verb}: error: {err}" + (f"; {notes}" if notes else ""), file=sys.stderr)
         return EXIT_FAULT
     except (ConfigError, ValueError, NotImplementedError) as err:
         print(f"tdcr {args.verb}: error: {err}", file=sys.stderr)

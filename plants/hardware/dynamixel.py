@@ -33,12 +33,15 @@ from tdcr.plants.measurements import SpoolState
 from tdcr.plants.robot import HardwareConfig, SpoolConfig
 
 #: the registers each cycle reads, in the order the indirect map lays them out from Indirect Data 1 (the Bus
-#: Watchdog among them: a servo whose watchdog fired refuses Goal Velocity until it is re-armed; and Torque
-#: Enable: a servo that switched its torque off by itself has shut down or rebooted)
-CYCLE_REGISTERS = (xm540.HARDWARE_ERROR_STATUS, xm540.BUS_WATCHDOG, xm540.TORQUE_ENABLE, xm540.PRESENT_CURRENT,
-                   xm540.PRESENT_VELOCITY, xm540.PRESENT_POSITION)
+#: Watchdog among them: a servo whose watchdog fired refuses Goal Velocity until it is re-armed; Torque Enable: a
+#: servo that switched its torque off by itself has shut down or rebooted; and Goal Velocity: a sync write has
+#: no reply, so a goal lost on the wire (a stop among them) is seen here and sent again)
+CYCLE_REGISTERS = (xm540.HARDWARE_ERROR_STATUS, xm540.BUS_WATCHDOG, xm540.TORQUE_ENABLE, xm540.GOAL_VELOCITY,
+                   xm540.PRESENT_CURRENT, xm540.PRESENT_VELOCITY, xm540.PRESENT_POSITION)
 #: X-series firmware from which the Fast Sync Read instruction exists (ROBOTIS e-manual, Protocol 2.0)
 FAST_SYNC_READ_FIRMWARE = 45
+#: events of one kind kept (a bus watchdog that fires every cycle is counted, not listed)
+MAX_EVENTS_PER_KIND = 100
 #: where Linux shows each USB-serial adapter's settings
 USB_SERIAL_SYSFS = Path("/sys/bus/usb-serial/devices")
 #: an FTDI adapter's latency timer above this many ms delays every status packet (the default is 16)
@@ -140,10 +143,13 @@ class TendonDrive:
         self._ph = sdk.PacketHandler(2.0)
         self._lock = threading.RLock()
         self.events: list[ServoEvent] = []
+        self.event_counts: dict[str, int] = {}
+        self.stop_report: str | None = None  # what the last stop achieved
         self.fault: ServoFault | None = None
         self.fast_sync_read = False
         self.firmware: dict[int, int] = {}
         self._failed = 0
+        self._goal_misses = 0
         self._goal_units = np.zeros(len(self.ids), dtype=np.int64)
         self._torque = np.zeros(len(self.ids), dtype=bool)
         self._last_command_s = -math.inf
@@ -219,9 +225,10 @@ class TendonDrive:
         if self._port is None:
             return
         with self._lock:
+            report = None
             try:
                 if self.opened:
-                    self._stop(torque_off=self.hw.torque_off_on_shutdown)
+                    report = self._stop(torque_off=self.hw.torque_off_on_shutdown)
             finally:
                 self.opened = False
                 try:
@@ -229,6 +236,8 @@ class TendonDrive:
                 except Exception:
                     pass
                 self._port = None
+            if report is not None and report.startswith("THE STOP") and self.fault is None:
+                raise ServoFault(f"servos: shutting down on {self.port}: {report}")
 
     def __enter__(self) -> "TendonDrive":
         self.open()
@@ -283,7 +292,7 @@ class TendonDrive:
             values = self._read_cycle()
             if values is None:
                 return None
-            errors, watchdog, torque, current, velocity, position = values.T
+            errors, watchdog, torque, goal_held, current, velocity, position = values.T
             if np.any(errors):
                 k = int(np.flatnonzero(errors)[0])
                 sid, bits = self.ids[k], int(errors[k])
@@ -299,17 +308,36 @@ class TendonDrive:
                             f"{self._watchdog_units * xm540.BUS_WATCHDOG_UNIT_S:.2f} s): it stopped; re-armed")
                 self._write(self.ids[k], xm540.BUS_WATCHDOG, 0)
                 self._write(self.ids[k], xm540.BUS_WATCHDOG, self._watchdog_units)
+            self._check_goals(goal_held, watchdog == xm540.BUS_WATCHDOG_TRIPPED)
             current = current * self.spool.current_unit_A * self.directions
             velocity = velocity * self._velocity_unit_rad_s * self.directions
             position = self._track(position) * self._tick_rad * self.directions
             goal = self._goal_units * self._velocity_unit_rad_s * self.directions
             return SpoolState(now if t_s is None else t_s, position, velocity, goal, self._torque.copy(), current)
 
-    def stop(self, *, torque_off: bool = True) -> None:
-        """Zero velocity (and torque off) now, whatever else is going on (a fault elsewhere in the plant)."""
+    def _check_goals(self, held: np.ndarray, rearmed: np.ndarray) -> None:
+        """Each servo's Goal Velocity register against the host's last goal: a goal lost on the wire (a sync
+        write has no reply), or dropped by a watchdog that fired, is sent again; a servo that keeps another goal
+        for ``fault_after_failed_exchanges`` cycles in a row is a FAULT."""
+        differ = held != self._goal_units
+        if not np.any(differ):
+            self._goal_misses = 0
+            return
+        self._goal_misses = 0 if np.all(rearmed[differ]) else self._goal_misses + 1
+        k = int(np.flatnonzero(differ)[0])
+        if self._goal_misses >= self.hw.fault_after_failed_exchanges:
+            self._trip(f"servo {self.ids[k]} (tendon {k}) does not take its Goal Velocity: it holds {int(held[k])}, the "
+                       f"host sent {int(self._goal_units[k])}, {self._goal_misses} cycles in a row", self.ids[k], 0)
+        if not rearmed[k]:
+            self._event("goal-resent", f"servo {self.ids[k]} held Goal Velocity {int(held[k])}, not the host's "
+                        f"{int(self._goal_units[k])} (a write lost on the bus): sent again")
+        self._send_goals(self._goal_units)
+
+    def stop(self, *, torque_off: bool = True) -> str | None:
+        """Zero velocity (and torque off) now, whatever else is going on (a fault elsewhere in the plant); returns
+        what the stop achieved (None: the drive was not open, nothing was driven)."""
         with self._lock:
-            if self.opened:
-                self._stop(torque_off=torque_off)
+            return self._stop(torque_off=torque_off) if self.opened else None
 
     def reboot(self, tendon: int) -> None:
         """Reboot tendon ``tendon``'s servo (it clears a hardware error; nothing else does) and configure it again.
@@ -429,20 +457,24 @@ class TendonDrive:
                 self.fault = ServoFault(f"servos: lost the port {self.port} ({type(err).__name__}: {err})")
                 self._event("fault", str(self.fault))
             raise self.fault from None
+        finally:  # an exchange cut short (Ctrl-C while the SDK waited for a reply) must not leave the SDK's port
+            if self._port is not None:  # marked busy: every later write, the stop among them, would be refused
+                self._port.is_using = False
 
     def _send_goals(self, units: np.ndarray) -> None:
+        """One sync write of Goal Velocity; the goals are the host's from now on, so that the next cycle's read
+        can tell whether the servos took them (a failed write counts toward FAULT and is sent again then)."""
+        self._goal_units = np.array(units, dtype=np.int64)
         w = self._writer
         w.clearParam()
-        for sid, u in zip(self.ids, units):
+        for sid, u in zip(self.ids, self._goal_units):
             w.addParam(sid, list(int(u & 0xFFFFFFFF).to_bytes(4, "little")))
         result = self._io(w.txPacket)
         if result != self._sdk.COMM_SUCCESS:
             self._exchange_failed(f"sync write of Goal Velocity: {self._ph.getTxRxResult(result).strip()}")
-            return
-        self._goal_units = units.copy()
 
     def _read_cycle(self) -> np.ndarray | None:
-        """(n_servos, 5) the CYCLE_REGISTERS in raw units, None when the exchange failed."""
+        """(n_servos, len(CYCLE_REGISTERS)) the cycle's registers in raw units, None when the exchange failed."""
         r = self._reader
         result = self._io(r.fastSyncRead if self.fast_sync_read else r.txRxPacket)
         if result != self._sdk.COMM_SUCCESS:
@@ -484,9 +516,8 @@ class TendonDrive:
 
     def _trip(self, message: str, sid: int | None, bits: int) -> None:
         """FAULT: stop the servos, keep the event, and raise it (now and on every later call)."""
-        self.fault = ServoFault(message, sid, bits)
         self._event("fault", message)
-        self._stop(torque_off=True)
+        self.fault = ServoFault(f"{message}; {self._stop(torque_off=True)}", sid, bits)
         raise self.fault
 
     def _raise_fault(self) -> None:
@@ -495,18 +526,30 @@ class TendonDrive:
         if not self.opened:
             raise ServoFault("servos: expected an open drive (TendonDrive.open), got a closed one")
 
-    def _stop(self, *, torque_off: bool) -> None:
+    def _stop(self, *, torque_off: bool) -> str:
         """Goal Velocity 0 to every servo, then (``torque_off``) Torque Enable 0, each write retried; what could
-        not be written is kept as an event rather than raised (the stop must reach every servo it can)."""
+        not be written is kept as an event rather than raised (the stop must reach every servo it can). Returns
+        what the stop achieved, for the fault's message (:attr:`stop_report`)."""
+        failed = []  # servos still able to drive: the last write of their stop did not go through
         for sid in self.ids:
             for register, value in ((xm540.GOAL_VELOCITY, 0), (xm540.TORQUE_ENABLE, 0))[: 2 if torque_off else 1]:
                 try:
                     self._write(sid, register, value)
+                    if register is xm540.TORQUE_ENABLE and failed[-1:] == [sid]:
+                        failed.pop()  # its goal was refused (a watchdog that fired), but with torque off it is stopped
                 except ServoFault as err:
                     self._event("stop-failed", str(err))
+                    failed.append(sid)
         self._goal_units = np.zeros(len(self.ids), dtype=np.int64)
         if torque_off:
             self._torque = np.zeros(len(self.ids), dtype=bool)
+        done = "commanded to zero with torque off" if torque_off else "commanded to zero"
+        self.stop_report = (f"every servo {done}" if not failed else
+                            f"THE STOP DID NOT REACH servo(s) {', '.join(map(str, sorted(set(failed))))}: cut their power")
+        return self.stop_report
 
     def _event(self, kind: str, message: str) -> None:
-        self.events.append(ServoEvent(time.monotonic(), kind, message))
+        """Keep an event (the first MAX_EVENTS_PER_KIND of each kind; the rest are counted in event_counts)."""
+        self.event_counts[kind] = self.event_counts.get(kind, 0) + 1
+        if self.event_counts[kind] <= MAX_EVENTS_PER_KIND:
+            self.events.append(ServoEvent(time.monotonic(), kind, message))

@@ -277,17 +277,21 @@ class RobotPlant:
         self._forward_events()
 
     def _fail(self, err: BaseException):
-        """FAULT: servos to zero with torque off (the drive did so already for its own faults), raise."""
+        """FAULT: every servo to zero with torque off (again, for the drive's own faults: whatever raised, the
+        servos stop), the fault kept with what the stop achieved, and raised."""
         if self.fault is None:
-            self.fault = err if isinstance(err, PlantFault) else PlantFault(f"robot fault: {err}")
+            text = str(err) if isinstance(err, PlantFault) else f"robot fault: {err}"
+            report = self._emergency_stop()
+            if report and report not in text:
+                text += f"; {report}"
+            self.fault = PlantFault(text)
             self.fault.__cause__ = err if err is not self.fault else None
-            if not isinstance(err, ServoFault):
-                self._emergency_stop()
-            self._note("fault", str(self.fault))
+            self._note("fault", text)
         raise self.fault
 
-    def _emergency_stop(self) -> None:
+    def _emergency_stop(self) -> str | None:
         try:
-            self.drive.stop(torque_off=True)
+            return self.drive.stop(torque_off=True)
         except Exception as err:  # the stop must not hide the fault
             self._note("stop-failed", str(err))
+            return f"THE STOP FAILED ({err}): cut the servos' power"

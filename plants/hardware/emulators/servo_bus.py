@@ -176,6 +176,8 @@ class ServoBusEmulator:
         self._pending: list[bytes] = []
         self.replies_sent = 0
         self.wrong_baud_bytes = 0
+        self._lose = 0
+        self.instructions_lost = 0
         self.replies_dropped = 0
         self.replies_corrupted = 0
 
@@ -265,6 +267,13 @@ class ServoBusEmulator:
         with self._lock:
             self._drop = count
 
+    def lose_instructions(self, count: int) -> None:
+        """The next ``count`` instruction packets are lost on the wire: no servo acts on them or answers."""
+        if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+            raise ValueError(f"count: expected a non-negative integer, got {count!r}")
+        with self._lock:
+            self._lose = count
+
     def corrupt_replies(self, probability: float, rng: np.random.Generator) -> None:
         """From now on flip one byte of each reply with ``probability`` (0 stops it).
 
@@ -288,6 +297,10 @@ class ServoBusEmulator:
                 continue
             with self._lock:
                 for packet in self._parser.feed(data) if data else ():
+                    if self._lose > 0:  # lost on the wire: no servo heard it
+                        self._lose -= 1
+                        self.instructions_lost += 1
+                        continue
                     self._handle(packet)
                 self._tick_watchdogs(time.monotonic())
                 out, self._pending = self._pending, []

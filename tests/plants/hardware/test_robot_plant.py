@@ -138,3 +138,30 @@ def test_missing_ports_are_refused_before_anything_opens():
         RobotPlant(CONFIG, servo_port="/dev/null")
     with pytest.raises(ValueError, match="servos: expected a serial port"):
         RobotPlant(CONFIG, sensor_port="/dev/null")
+
+
+def test_any_servo_error_stops_every_servo_even_one_the_drive_did_not_trip_on(robot, monkeypatch):
+    from tdcr.plants.hardware.dynamixel import ServoFault
+
+    env, plant = make_env(robot)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.array([1.0, 0.0, 0.0, 0.0]))
+    write = plant.drive._write
+
+    def refuse_rearm(sid, register, value):
+        if register is xm540.BUS_WATCHDOG:
+            raise ServoFault(f"servos: expected servo {sid} to take Bus Watchdog = {value}, got a refusal", sid)
+        return write(sid, register, value)
+
+    monkeypatch.setattr(plant.drive, "_write", refuse_rearm)
+    robot.servo_bus.force_register(10, xm540.GOAL_VELOCITY, 0)  # the servo's own watchdog fires: it stops ...
+    robot.servo_bus.force_register(10, xm540.BUS_WATCHDOG, xm540.BUS_WATCHDOG_TRIPPED)  # ... and says so
+    for _ in range(10):
+        _, _, terminated, _, info = env.step(np.array([1.0, 0.0, 0.0, 0.0]))
+        if terminated:
+            break
+    assert terminated and "Bus Watchdog" in info["terminated_because"]
+    assert "every servo commanded to zero with torque off" in info["terminated_because"]
+    assert servos_stopped(robot)
+    env.close()

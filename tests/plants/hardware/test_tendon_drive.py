@@ -271,3 +271,72 @@ def test_servos_at_another_baud_rate_are_found_and_named():
         d.open()
         assert d.poll() is not None
         d.close()
+
+
+def test_a_goal_lost_on_the_wire_is_seen_and_sent_again_and_a_servo_that_keeps_refusing_is_a_fault(emu):
+    d = make_drive(emu, host_watchdog_periods=1000)
+    d.open()
+    d.command(np.array([1.0, 0.0, 0.0, 0.0]))
+    d.poll()
+    emu.lose_instructions(1)  # the stop's sync write never arrives
+    d.command(np.zeros(4))
+    assert reg(emu, 10, "Goal Velocity") != 0
+    d.poll()  # the cycle's read shows the servo still driving: the goal goes out again
+    assert eventually(lambda: reg(emu, 10, "Goal Velocity") == 0)
+    assert [e.kind for e in d.events] == ["goal-resent"]
+    d.command(np.array([1.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(ServoFault, match=r"servo 10 \(tendon 0\) does not take its Goal Velocity: it holds 5"):
+        for _ in range(4):  # a servo that will not keep the goal: FAULT after fault_after_failed_exchanges cycles
+            assert eventually(lambda: reg(emu, 10, "Goal Velocity") not in (0, 5))  # the host's goal landed
+            emu.force_register(10, xm540.GOAL_VELOCITY, 5)
+            d.poll()
+    assert reg(emu, 10, "Torque Enable") == 0
+    d.close()
+
+
+def test_the_host_watchdogs_stop_is_confirmed_even_when_lost(emu):
+    d = make_drive(emu, host_watchdog_periods=3)
+    d.open()
+    d.command(np.array([1.0, 0.0, 0.0, 0.0]))
+    time.sleep(0.25)
+    emu.lose_instructions(1)  # the watchdog's zero is lost
+    d.poll()
+    d.poll()
+    assert eventually(lambda: reg(emu, 10, "Goal Velocity") == 0)
+    d.close()
+
+
+def test_ctrl_c_inside_an_exchange_still_lets_the_stop_through(emu, monkeypatch):
+    d = make_drive(emu, host_watchdog_periods=1000)
+    d.open()
+    d.command(np.array([1.0, 0.0, 0.0, 0.0]))
+    read = d._port.readPort
+
+    def interrupted(length):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(d._port, "readPort", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        d.poll()  # the SDK marked its port busy and never got to clear it
+    monkeypatch.setattr(d._port, "readPort", read)
+    d.close()
+    assert reg(emu, 10, "Goal Velocity") == 0 and reg(emu, 10, "Torque Enable") == 0
+    assert not [e for e in d.events if e.kind == "stop-failed"]
+
+
+def test_a_stop_that_cannot_reach_the_servos_says_so_loudly(emu):
+    d = make_drive(emu, host_watchdog_periods=1000, retries=2)
+    d.open()
+    d.command(np.array([1.0, 0.0, 0.0, 0.0]))
+    emu.drop_replies(1000)  # the servos act but never answer: no write is confirmed
+    with pytest.raises(ServoFault, match=r"THE STOP DID NOT REACH servo\(s\) 10, 11, 12, 13"):
+        d.close()
+
+
+def test_a_stop_write_lost_once_is_retried(emu):
+    d = make_drive(emu, host_watchdog_periods=1000)
+    d.open()
+    d.command(np.array([1.0, 1.0, 0.0, 0.0]))
+    emu.lose_instructions(1)  # the first write of the stop
+    d.close()
+    assert all(reg(emu, i, "Goal Velocity") == 0 and reg(emu, i, "Torque Enable") == 0 for i in IDS)
