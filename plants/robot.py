@@ -173,7 +173,7 @@ class HardwareConfig:
     #: "tdcr-bus" (the binary sensor bus, docs/sensor-bus.md) or "modtenv1" (the predecessor's text rows)
     sensor_protocol: str = "tdcr-bus"
     #: the servos' own Bus Watchdog (register 98, 20 ms units): no instruction for this long stops them
-    bus_watchdog_s: float = field(default=0.5, metadata=bounds(0.02, 5.08, unit="s"))
+    bus_watchdog_s: float = field(default=0.5, metadata=bounds(0.1, 2.54, unit="s"))  # register: 1..127 x 20 ms
     #: the host's watchdog: no new command for this many control periods commands zero velocity
     host_watchdog_periods: int = field(default=3, metadata=bounds(1, 1000))
     #: this many failed exchanges in a row with the servos is a FAULT
@@ -329,6 +329,9 @@ class RobotConfig:
             raise _invalid("hardware.servo_ids", "distinct IDs", list(hw.servo_ids))
         if any(d not in (-1, 1) for d in hw.servo_directions):
             raise _invalid("hardware.servo_directions", "+1 or -1 per servo", list(hw.servo_directions))
+        if hw.bus_watchdog_s < 3.0 / hw.poll_rate_hz:
+            raise _invalid("hardware.bus_watchdog_s", f"at least 3 polling periods (3 / hardware.poll_rate_hz = "
+                           f"{3.0 / hw.poll_rate_hz:.3g} s), or the servos stop themselves between polls", hw.bus_watchdog_s)
         if hw.sensor_protocol not in SENSOR_PROTOCOLS:
             raise _invalid("hardware.sensor_protocol", f"one of {', '.join(SENSOR_PROTOCOLS)}", hw.sensor_protocol)
 

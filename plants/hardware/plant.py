@@ -34,6 +34,8 @@ from tdcr.plants.robot import RobotConfig
 
 #: the predecessor's controller prints a cycle (every joint's coil once, ~1 s) before its rows: a longer silence
 MODTENV1_SILENCE_S = 5.0
+#: ... and its control period (the host watchdog's unit): one cycle
+MODTENV1_PERIOD_S = 1.0
 #: records the sensor queue holds before the oldest are dropped (counted): ~60 s of a 9-module stream
 QUEUE_RECORDS = 8192
 
@@ -82,6 +84,8 @@ class RobotPlant:
             raise ValueError("robot: expected a sensor port (--sensor-port, or sensor_port in the robot TOML's "
                              "[hardware] table), got none")
         frame_s = config.n_boards * (config.bus.block_s + config.bus.block_gap_s)
+        if self.sensor_protocol == "modtenv1":  # its frames come in bursts, a cycle of the controller apart
+            frame_s = MODTENV1_PERIOD_S
         self.control_period_s = frame_s
         self.drive = drive or TendonDrive(hw, config.spool, port=servo_port, baud=servo_baud, control_period_s=frame_s)
         self._stream = stream
@@ -231,11 +235,17 @@ class RobotPlant:
             self._queue.put_nowait(item)
 
     def _read_stream(self) -> None:
+        restarts = 0
         while not self._stop.is_set():
             try:
                 records = self._stream.records(0.05)
             except Exception as err:  # the stream is gone: the caller learns it from next_frame
                 self._put(err)
+                return
+            if self._stream.counters().get("seq_restarts", 0) > restarts:
+                self._put(PlantFault(f"robot: the bus master on {self.sensor_port} restarted (its packet sequence "
+                                     "began again): the boards' stamps, heading origins and q^0 of this trial are gone; "
+                                     "start a new trial"))
                 return
             now = time.monotonic()
             for r in records:

@@ -276,7 +276,13 @@ def decode_packet(frame: bytes) -> tuple[int, int, int, bytes]:
 
 _COUNTERS = ("bytes", "frames", "packets", "cobs_errors", "length_errors", "crc_errors", "format_errors",
              "oversize_runs", "discarded_bytes", "seq_gaps", "dropped_packets", "seq_restarts",
-             "stamp_backsteps", "incomplete_sweeps", "attitude_frames", "mag_rounds", "coil_events", "heartbeats")
+             "stamp_backsteps", "stamp_jumps", "bad_quaternions", "incomplete_sweeps", "attitude_frames",
+             "mag_rounds", "coil_events", "heartbeats")
+#: a packet stamped this much later than the one before it, with no packet lost between them, is refused: the
+#: master's clock cannot have jumped (a valid CRC over a wrong stamp would poison the clock offset and the records)
+MAX_STAMP_STEP_S = 5.0
+#: a quaternion whose norm is outside these bounds is no attitude (the decoded Game Rotation Vector is ~unit)
+QUAT_NORM_BOUNDS = (0.9, 1.1)
 
 
 class SensorBusParser:
@@ -315,6 +321,7 @@ class SensorBusParser:
         self._count = dict.fromkeys(_COUNTERS, 0)
         self._last_seq: int | None = None
         self._last_stamp: int | None = None
+        self._jump_to: int | None = None  # a refused stamp jump, accepted if the next packet carries on from it
         self._unwrapped_us = 0
         self._sweep: list[tuple] = []
         self._sweep_broken = False
@@ -391,14 +398,21 @@ class SensorBusParser:
             c[e.kind] += 1
             return
         c["packets"] += 1
-        self._sequence(seq)
+        lost = self._sequence(seq)
+        if self._jumps(stamp, lost):
+            c["stamp_jumps"] += 1
+            return
         t_s = self._unwrap(stamp) * STAMP_LSB_S
         self._offset(host_s - t_s, host_s)
         try:
             if ptype == TYPE_ATTITUDE:
                 self._attitude(payload, t_s, out)
             elif ptype == TYPE_MAG_ROUND:
-                out.append(self._mag_round(payload, t_s))
+                r = self._mag_round(payload, t_s)
+                n = self.n_boards or MAX_BOARDS
+                if r.coil >= n or np.any(r.boards >= n):  # a board the robot does not have
+                    raise ValueError("round boards")
+                out.append(r)
                 c["mag_rounds"] += 1
             elif ptype == TYPE_COIL_EVENT:
                 coil, on = self._unpack(COIL_EVENT, payload)
@@ -420,15 +434,35 @@ class SensorBusParser:
             raise ValueError("length")
         return st.unpack(payload)
 
-    def _sequence(self, seq: int) -> None:
+    def _sequence(self, seq: int) -> int:
+        """Count gaps and restarts; returns how many packets were lost before this one (-1: a restart)."""
+        gap = 0
         if self._last_seq is not None:
             gap = (seq - self._last_seq - 1) % SEQ_MODULUS
             if gap >= SEQ_MODULUS // 2:       # backwards or repeated: the master restarted (or a duplicate)
                 self._count["seq_restarts"] += 1
+                self._offsets.clear()         # its clock began again: the old offset no longer holds
+                gap = -1
             elif gap:
                 self._count["seq_gaps"] += 1
                 self._count["dropped_packets"] += gap
         self._last_seq = seq
+        return gap
+
+    def _jumps(self, stamp: int, lost: int) -> bool:
+        """A stamp far ahead of the last one with (almost) no packet lost between them: not the master's clock,
+        unless the next packet carries on from it (the master was silent that long: its clock did move)."""
+        step = MAX_STAMP_STEP_S / STAMP_LSB_S
+        if self._last_stamp is None or lost < 0 or lost > 100:
+            self._jump_to = None
+            return False
+        delta = (stamp - self._last_stamp) % STAMP_MODULUS
+        if not step < delta < STAMP_MODULUS // 2:
+            self._jump_to = None
+            return False
+        follows = self._jump_to is not None and (stamp - self._jump_to) % STAMP_MODULUS < step
+        self._jump_to = None if follows else stamp
+        return not follows
 
     def _unwrap(self, stamp: int) -> int:
         if self._last_stamp is None:
@@ -474,7 +508,13 @@ class SensorBusParser:
                 self._count["incomplete_sweeps"] += 1
                 return
             raw = np.array([b[1] for b in blocks], dtype=float)
-            out.append(AttitudeFrame(blocks[-1][0], np.array([b[0] for b in blocks]), raw[:, 0:4] * QUAT_LSB,
+            quat = raw[:, 0:4] * QUAT_LSB
+            norm = np.linalg.norm(quat, axis=1)
+            bad = (norm < QUAT_NORM_BOUNDS[0]) | (norm > QUAT_NORM_BOUNDS[1])
+            if np.any(bad):  # no attitude (a board not yet reporting, a wrong word): NaN, which observers hold over
+                quat[bad] = np.nan
+                self._count["bad_quaternions"] += int(bad.sum())
+            out.append(AttitudeFrame(blocks[-1][0], np.array([b[0] for b in blocks]), quat,
                                      raw[:, 4:7] * ACCEL_LSB_M_S2, raw[:, 7:10] * GYRO_LSB_RAD_S,
                                      raw[:, 10:13] * MAG_LSB_T))
             self._count["attitude_frames"] += 1

@@ -499,3 +499,36 @@ def test_a_silent_master_raises_after_silence_s():
             assert 0.25 < time.monotonic() - t0 < 1.5
     finally:
         emu.close()
+
+
+def test_a_valid_crc_over_a_wrong_stamp_board_or_quaternion_is_not_taken_as_data():
+    """Payloads a CRC cannot catch (the master's own bug, another firmware): refused or marked, never data."""
+    from tdcr.plants.hardware.sensor_bus import SensorBusEncoder, SensorBusParser
+    from tdcr.plants.measurements import AttitudeFrame, MagRound
+
+    def frame(t, quat=None, board_t=None):
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)) if quat is None else quat
+        b = np.full(3, t) if board_t is None else np.array(board_t)
+        return AttitudeFrame(t, b, q, np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)))
+
+    enc, parser = SensorBusEncoder(), SensorBusParser(3)
+    good = enc.encode_records([frame(1.0), frame(1.05)])
+    out = parser.feed(good, host_time_s=101.0)
+    offset = parser.clock_offset_s
+    # one block stamped 1000 s later (a corrupted clock word under a valid CRC): refused, its sweep dropped
+    poisoned = frame(1.10, board_t=[1.08, 1000.0, 1.10])
+    out += parser.feed(enc.encode_records([poisoned, frame(1.15), frame(1.2)]), host_time_s=101.2)
+    assert [round(f.t_s, 2) for f in out] == [1.0, 1.05, 1.15, 1.2]
+    assert parser.counters()["stamp_jumps"] >= 1 and abs(parser.clock_offset_s - offset) < 0.3
+    # a master silent for 20 s: its clock did move on, and the stream follows it
+    out = parser.feed(enc.encode_records([frame(21.2), frame(21.25)]), host_time_s=121.3)
+    assert [round(f.t_s, 2) for f in out] == [21.25]
+    # a receiver the robot does not have; a quaternion that is no attitude
+    bad_round = MagRound(21.3, 0, np.array([1, 7]), np.zeros((2, 3)))
+    out = parser.feed(enc.encode_records([bad_round]), host_time_s=121.4)
+    assert out == [] and parser.counters()["format_errors"] == 1
+    zero = np.tile([0.0, 0.0, 0.0, 1.0], (3, 1))
+    zero[1] = 0.0
+    (f,) = parser.feed(enc.encode_records([frame(21.4, zero)]), host_time_s=121.5)
+    assert np.all(np.isnan(f.quat_xyzw[1])) and np.all(np.isfinite(f.quat_xyzw[[0, 2]]))
+    assert parser.counters()["bad_quaternions"] == 1
