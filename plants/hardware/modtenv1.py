@@ -83,7 +83,17 @@ FIELDS = {"AMBIENT": 13, "DATA": 18, "SEQMAG": 7}
 CYCLE_START = re.compile(r"^#\s*=+\s*Cycle\s+(\d+)\s*=+\s*$")
 CYCLE_END = "# Sequential array dump complete"
 MALFORMED_KINDS = ("field_count", "bad_number", "unknown_tag", "outside_cycle", "duplicate_board", "bad_board",
-                   "bad_address", "time_backwards", "missing_board", "unterminated_cycle", "seqmag_mismatch")
+                   "bad_address", "time_backwards", "time_jump", "missing_board", "unterminated_cycle",
+                   "seqmag_mismatch", "too_many_boards")
+#: consecutive rows come ~50-300 ms apart: a stamp this far behind is the controller restarting, one this far
+#: ahead is a wild value (unless the next row carries on from it: the controller was silent that long)
+MAX_ROW_STEP_MS = 10_000
+#: the largest module count that is inferred (bridge ids beyond are a stray row, or a --modules to give)
+MAX_BOARD_ID = 64
+#: a stamp behind the last one and this close to the controller's boot (millis() from 0) is its restart
+BOOT_MS = 5_000
+#: cycles looked at to infer the robot's N when it is not given (a bridge must appear in two of them)
+INFER_CYCLES = 3
 #: line numbers kept per kind (the rest are counted)
 MAX_LINES = 50
 #: specific-force norms kept for the report's median (the first ones: memory stays bounded on a live stream)
@@ -232,7 +242,8 @@ class ParseReport:
     rows_used : AMBIENT, DATA and SEQMAG rows taken
     cycles : cycles closed (by their end marker or a new start)
     malformed : kind -> line numbers (the first MAX_LINES); ``counts`` kind -> how many
-    n_boards : boards (N + 1), given or inferred from the first cycle
+    n_boards : boards (N + 1), given or inferred from the first cycles
+    restarts : line numbers where the controller's clock began again (its stamps re-based: the rows are kept)
     """
 
     rows_read: int = 0
@@ -245,6 +256,7 @@ class ParseReport:
     messages: dict[str, str] = field(default_factory=dict)     # the first message of each kind
     accel_norms: list[float] = field(default_factory=list)
     records: dict[str, int] = field(default_factory=lambda: {"attitude_frames": 0, "mag_rounds": 0})
+    restarts: list[int] = field(default_factory=list)
 
     def add(self, kind: str, line: int, message: str) -> None:
         lines = self.malformed.setdefault(kind, [])
@@ -267,7 +279,7 @@ class ParseReport:
                 "malformed_rows": self.malformed_rows,
                 "malformed": {k: {"count": self.counts[k], "first_lines": self.malformed[k][:first_lines],
                                   "first_message": self.messages[k]} for k in sorted(self.counts)},
-                "accel_norm_median_m_s2": self.accel_norm_median_m_s2()}
+                "accel_norm_median_m_s2": self.accel_norm_median_m_s2(), "controller_restarts_at_lines": self.restarts}
 
 
 class CycleAssembler:
@@ -298,10 +310,12 @@ class CycleAssembler:
         self.report = ParseReport(n_boards=None if n_modules is None else n_modules + 1)
         self._line = 0
         self._in_cycle = False
-        self._pending: list[Row] = []       # the first cycle's rows while n_boards is inferred
+        self._pending: list[tuple[dict, int]] = []  # the first cycles (and their end lines) while N is inferred
         self._cycle: dict | None = None
         self._addresses: dict[int, int] = {}
-        self._last_t_ms: int | None = None
+        self._last_t_ms: int | None = None  # the last accepted stamp, re-based
+        self._rebase_ms = 0                 # what the controller's restarts added to its clock
+        self._jump_to: int | None = None    # a refused jump ahead, accepted if the next row carries on from it
         self._state: dict | None = None
 
     # --- rows ------------------------------------------------------------------------------
@@ -341,23 +355,50 @@ class CycleAssembler:
         return []
 
     def finish(self) -> list[Record]:
-        """The end of the stream: a cycle still open is closed (``unterminated_cycle``)."""
-        if not self._in_cycle:
-            return []
-        self.report.add("unterminated_cycle", self._line, f"cycle begun at line {self._cycle['line']}: expected its "
-                        "end marker, got the end of the stream")
-        return self._close(self._line)
+        """The end of the stream: a cycle still open is closed (``unterminated_cycle``), and the cycles kept to
+        infer N are taken."""
+        if self._in_cycle:
+            self.report.add("unterminated_cycle", self._line, f"cycle begun at line {self._cycle['line']}: expected "
+                            "its end marker, got the end of the stream")
+            return self._close(self._line, final=True)
+        return self._infer_boards() if self._pending else []
 
     # --- cycles ----------------------------------------------------------------------------
-    def _close(self, end_line: int) -> list[Record]:
+    def _close(self, end_line: int, final: bool = False) -> list[Record]:
         cycle, self._cycle, self._in_cycle = self._cycle, None, False
+        self.report.cycles += 1
+        if self.report.n_boards is not None:
+            return self._take_cycle(cycle, end_line)
+        self._pending.append((cycle, end_line))
+        if len(self._pending) < INFER_CYCLES and not final:
+            return []
+        return self._infer_boards()
+
+    def _infer_boards(self) -> list[Record]:
+        """N from the first cycles: the largest bridge that shows in two of them (in the one, with one cycle), so
+        that neither a cycle missing its top board nor a stray row sets it; then those cycles' records."""
         rep = self.report
-        rep.cycles += 1
-        if rep.n_boards is None:
-            ids = [r.board for r in cycle["rows"]] + [r.coil + 1 for r in cycle["rows"] if not isinstance(r, Ambient)]
-            if not ids:
-                return []
-            rep.n_boards = max(ids) + 1
+        seen = [{r.board for r in c["rows"]} | {r.coil + 1 for r in c["rows"] if not isinstance(r, Ambient)}
+                for c, _ in self._pending]
+        counts: dict[int, int] = {}
+        for ids in seen:
+            for b in ids:
+                counts[b] = counts.get(b, 0) + 1
+        need = 1 if len(self._pending) == 1 else 2
+        common = [b for b, k in counts.items() if k >= need]
+        if not common:
+            return []
+        top = max(common)
+        if top > MAX_BOARD_ID:
+            line = self._pending[0][0]["line"]
+            raise ValueError(f"modtenv1: expected at most {MAX_BOARD_ID} modules, got bridges up to {top} in the cycles "
+                             f"from line {line}: give the robot's module count (--modules)")
+        rep.n_boards = top + 1
+        pending, self._pending = self._pending, []
+        return [r for c, end in pending for r in self._take_cycle(c, end)]
+
+    def _take_cycle(self, cycle: dict, end_line: int) -> list[Record]:
+        rep = self.report
         n = rep.n_boards
         if self._state is None:
             self._state = {"t": np.full(n, np.nan), "accel": np.full((n, 3), np.nan), "gyro": np.full((n, 3), np.nan),
@@ -392,12 +433,29 @@ class CycleAssembler:
             raise MalformedRow("bad_address", f"{tag} row: expected bridge {board} at address 0x{known:X} (its first "
                                f"row's), got 0x{address:X}")
 
-    def _time(self, t_ms: int, tag: str) -> float:
-        if self._last_t_ms is not None and t_ms < self._last_t_ms:
-            raise MalformedRow("time_backwards", f"{tag} row: expected t_ms >= {self._last_t_ms} (the previous "
-                               f"row's), got {t_ms}")
-        self._last_t_ms = t_ms
-        return (t_ms * 1000) * 1e-6     # whole microseconds, as recordings store them (bit for bit)
+    def _time(self, t_ms: int, tag: str, line: int) -> float:
+        """The row's stamp in s on one increasing clock. A stamp behind the last one by more than MAX_ROW_STEP_MS,
+        or within BOOT_MS of 0, is the controller restarting (millis() from 0 again: the clock is re-based so that
+        stamps keep increasing, and it is reported); one slightly behind, or one far ahead that the next row does
+        not carry on from (a wild value under a parseable number), is refused."""
+        t = t_ms + self._rebase_ms
+        last = self._last_t_ms
+        if last is not None and t < last:
+            if last - t <= MAX_ROW_STEP_MS and t_ms >= BOOT_MS:
+                raise MalformedRow("time_backwards", f"{tag} row: expected t_ms >= {last - self._rebase_ms} (the "
+                                   f"previous row's), got {t_ms}")
+            self._rebase_ms += last - t + 1
+            t = t_ms + self._rebase_ms
+            self.report.restarts.append(line)
+        elif last is not None and t - last > MAX_ROW_STEP_MS:
+            follows = self._jump_to is not None and 0 <= t - self._jump_to <= MAX_ROW_STEP_MS
+            if not follows:
+                self._jump_to = t
+                raise MalformedRow("time_jump", f"{tag} row: expected t_ms within {MAX_ROW_STEP_MS} ms of the previous "
+                                   f"row's {last - self._rebase_ms}, got {t_ms}")
+        self._jump_to = None
+        self._last_t_ms = t
+        return (t * 1000) * 1e-6     # whole microseconds, as recordings store them (bit for bit)
 
     def _take(self, row: Row, seen: dict, debias: dict) -> list[Record]:
         st = self._state
@@ -408,7 +466,7 @@ class CycleAssembler:
             if row.board in seen["AMBIENT"]:
                 raise MalformedRow("duplicate_board", f"AMBIENT row: expected one row of board {row.board} per cycle, "
                                    "got a second")
-            t_s = self._time(row.t_ms, "AMBIENT")
+            t_s = self._time(row.t_ms, "AMBIENT", row.line)
             seen["AMBIENT"].add(row.board)
             b = row.board
             st["t"][b] = t_s
@@ -429,11 +487,11 @@ class CycleAssembler:
                                    f"got board {row.board}")
             if row.coil in seen["DATA"]:
                 raise MalformedRow("duplicate_board", f"DATA row: expected one row of coil {row.coil} per cycle, got a second")
-            t_s = self._time(row.t_ms, "DATA")
+            t_s = self._time(row.t_ms, "DATA", row.line)
             seen["DATA"].add(row.coil)
             debias[row.coil] = row.debias_uT
             raw = self.R @ (row.raw_uT * UT_TO_T)
-            t_on_s = max(row.t_ms * 1000 - self.coil_settle_us, 0) * 1e-6
+            t_on_s = max((row.t_ms + self._rebase_ms) * 1000 - self.coil_settle_us, 0) * 1e-6
             return [MagRound(t_on_s, row.coil, np.zeros(0, dtype=np.int64), np.zeros((0, 3))),
                     MagRound(t_s, row.coil, np.array([row.board], dtype=np.int64), raw[None, :])]
         if isinstance(row, SeqMag):
@@ -541,8 +599,12 @@ class ModTenV1Reader:
             yield from self._read_lines()
 
     def __iter__(self) -> Iterator[Record]:
-        for text in self.lines():
-            yield from self._asm.feed(text)
+        try:
+            for text in self.lines():
+                yield from self._asm.feed(text)
+        except (ModTenV1Disconnected, TimeoutError):
+            yield from self._asm.finish()  # what was held back (the cycles N is inferred from) before the error
+            raise
 
     def records(self, timeout_s: float) -> list[Record]:
         """The records completed within ``timeout_s`` (returns as soon as there are some): the RobotPlant's read.

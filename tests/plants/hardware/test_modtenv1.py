@@ -332,3 +332,43 @@ def test_the_emulator_streams_a_simplants_records_and_the_reader_gets_them_all()
     frame = next(r for r in saved if isinstance(r, AttitudeFrame))
     first = next(r for r in saved if isinstance(r, MagRound) and len(r.boards) and r.t_s > frame.t_s)
     assert np.linalg.norm(first.mag_S[0] - frame.mag_S[first.boards[0]]) > 20e-6     # the coil's ~100 uT
+
+
+def _restamp(lines: list[str], change) -> list[str]:
+    """Each AMBIENT / DATA row's t_ms through ``change(row_index, t_ms)``."""
+    out, k = [], 0
+    for text in lines:
+        tag, _, rest = text.partition(",")
+        if tag in ("AMBIENT", "DATA"):
+            t, _, tail = rest.partition(",")
+            text = f"{tag},{change(k, int(t))},{tail}"
+            k += 1
+        out.append(text)
+    return out
+
+
+def test_a_controller_restart_keeps_every_row_and_a_wild_stamp_loses_only_its_own():
+    lines = log_lines(6)
+    records, rep = parse_log(lines)
+    # the controller restarts before the 20th row: millis() from 5 again
+    t20 = int(_restamp(lines, lambda k, t: t)[[i for i, x in enumerate(lines) if x.startswith(("AMBIENT", "DATA"))][20]]
+              .split(",")[1])
+    restarted, rep2 = parse_log(_restamp(lines, lambda k, t: t if k < 20 else t - t20 + 5))
+    assert len(restarted) == len(records) and rep2.malformed_rows == 0 and len(rep2.restarts) == 1
+    stamps = [r.t_s for r in restarted if isinstance(r, AttitudeFrame)]
+    assert np.all(np.diff(stamps) > 0)  # one clock on: the observers' stamps never go back
+    # one digit of one stamp corrupted (far ahead): that row alone is refused, the rest go on
+    wild, rep3 = parse_log(_restamp(lines, lambda k, t: t + 900_000 if k == 13 else t))
+    assert rep3.counts.pop("time_jump") == 1 and set(rep3.counts) <= {"missing_board"}
+    assert len(records) - 2 <= len(wild) < len(records)
+
+
+def test_n_is_inferred_from_the_first_cycles_not_a_short_first_one_or_a_stray_row():
+    lines = log_lines(5, drop={0: (3,)})  # the first cycle lacks its top board
+    _, rep = parse_log(lines)
+    assert rep.n_boards == N_BOARDS and rep.counts.get("bad_board", 0) == 0
+    stray = log_lines(5)
+    i = next(k for k, t in enumerate(stray) if t.startswith("AMBIENT"))
+    stray.insert(i + 1, stray[i].replace("AMBIENT,10,1,", "AMBIENT,11,99,", 1))
+    _, rep = parse_log(stray)
+    assert rep.n_boards == N_BOARDS and rep.counts.get("bad_board") == 1
