@@ -64,6 +64,7 @@ from typing import Iterable, Iterator
 
 import numpy as np
 
+from tdcr.plants.hardware.clock import ClockOffset
 from tdcr.plants.measurements import AttitudeFrame, MagRound, Record
 
 BAUD = 115200
@@ -98,6 +99,8 @@ INFER_CYCLES = 3
 MAX_LINES = 50
 #: specific-force norms kept for the report's median (the first ones: memory stays bounded on a live stream)
 MAX_ACCEL_NORMS = 20000
+#: the longest line the live reader holds while it waits for its end (a DATA row is ~150 bytes)
+MAX_LINE_BYTES = 4096
 #: a SEQMAG entry and its DATA row's de-biased field may differ by their printed rounding (3 decimals, uT)
 SEQMAG_TOLERANCE_UT = 2e-3
 
@@ -568,7 +571,7 @@ class ModTenV1Reader:
         self._serial = s
         self._buffer = b""
         self._last_byte_s = time.monotonic()
-        self.clock_offset_s: float | None = None
+        self._offset = ClockOffset()
         self.closed = False
 
     @property
@@ -591,6 +594,10 @@ class ModTenV1Reader:
         self._last_byte_s = now
         self._buffer += chunk
         *whole, self._buffer = self._buffer.split(b"\n")
+        if len(self._buffer) > MAX_LINE_BYTES:  # no line end where one had to be: garbage on the line
+            self._asm.report.add("field_count", self._asm._line + 1, f"a line of over {MAX_LINE_BYTES} bytes without "
+                                 "its end: discarded")
+            self._buffer = b""
         return [raw.rstrip(b"\r").decode("ascii", errors="replace") for raw in whole]
 
     def lines(self) -> Iterator[str]:
@@ -608,7 +615,7 @@ class ModTenV1Reader:
 
     def records(self, timeout_s: float) -> list[Record]:
         """The records completed within ``timeout_s`` (returns as soon as there are some): the RobotPlant's read.
-        Keeps :attr:`clock_offset_s`, the smallest host-minus-controller time seen (offset plus least latency)."""
+        Keeps :attr:`clock_offset_s`."""
         deadline = time.monotonic() + timeout_s
         out: list[Record] = []
         while not out and not self.closed:
@@ -618,8 +625,13 @@ class ModTenV1Reader:
                 break
         now = time.monotonic()
         for r in out:
-            self.clock_offset_s = min(self.clock_offset_s or math.inf, now - r.t_s)
+            self._offset.update(now, r.t_s)
         return out
+
+    @property
+    def clock_offset_s(self) -> float | None:
+        """Host monotonic time minus the controller's, s: the smallest over the last 10 s (None before a record)."""
+        return self._offset.value_s
 
     def counters(self) -> dict:
         """Rows read and used, cycles, records, and the malformed rows by kind (``malformed_rows``: all of them)."""

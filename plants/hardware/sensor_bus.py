@@ -38,6 +38,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from tdcr.plants.hardware import cobs
+from tdcr.plants.hardware.clock import ClockOffset
 from tdcr.plants.measurements import NO_COIL, AttitudeFrame, MagRound, Record
 
 # --- wire constants -------------------------------------------------------------------------------
@@ -326,7 +327,7 @@ class SensorBusParser:
         self._sweep: list[tuple] = []
         self._sweep_broken = False
         self._coil_events: collections.deque[CoilEvent] = collections.deque(maxlen=max_coil_events)
-        self._offsets: collections.deque[tuple[float, float]] = collections.deque()
+        self._offset = ClockOffset(offset_window_s)
         self.master_status: MasterStatus | None = None
         self.last_host_time_s: float | None = None
 
@@ -378,7 +379,7 @@ class SensorBusParser:
     def clock_offset_s(self) -> float | None:
         """min(host time - master time) over the last ``offset_window_s`` of host time, s: the clock
         offset plus the smallest transport latency (``None`` before the first packet)."""
-        return self._offsets[0][1] if self._offsets else None
+        return self._offset.value_s
 
     def take_coil_events(self) -> list[CoilEvent]:
         """The coil events parsed since the last call (and forget them)."""
@@ -403,7 +404,7 @@ class SensorBusParser:
             c["stamp_jumps"] += 1
             return
         t_s = self._unwrap(stamp) * STAMP_LSB_S
-        self._offset(host_s - t_s, host_s)
+        self._offset.update(host_s, t_s)
         try:
             if ptype == TYPE_ATTITUDE:
                 self._attitude(payload, t_s, out)
@@ -441,7 +442,7 @@ class SensorBusParser:
             gap = (seq - self._last_seq - 1) % SEQ_MODULUS
             if gap >= SEQ_MODULUS // 2:       # backwards or repeated: the master restarted (or a duplicate)
                 self._count["seq_restarts"] += 1
-                self._offsets.clear()         # its clock began again: the old offset no longer holds
+                self._offset.reset()          # its clock began again: the old offset no longer holds
                 gap = -1
             elif gap:
                 self._count["seq_gaps"] += 1
@@ -475,14 +476,6 @@ class SensorBusParser:
             self._unwrapped_us += delta
         self._last_stamp = stamp
         return self._unwrapped_us
-
-    def _offset(self, value: float, host_s: float) -> None:
-        q = self._offsets
-        while q and q[-1][1] >= value:
-            q.pop()
-        q.append((host_s, value))
-        while q[0][0] < host_s - self.offset_window_s:
-            q.popleft()
 
     def _attitude(self, payload: bytes, t_s: float, out: list[Record]) -> None:
         v = self._unpack(ATTITUDE, payload)

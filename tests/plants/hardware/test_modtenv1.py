@@ -372,3 +372,14 @@ def test_n_is_inferred_from_the_first_cycles_not_a_short_first_one_or_a_stray_ro
     stray.insert(i + 1, stray[i].replace("AMBIENT,10,1,", "AMBIENT,11,99,", 1))
     _, rep = parse_log(stray)
     assert rep.n_boards == N_BOARDS and rep.counts.get("bad_board") == 1
+
+
+def test_the_live_reader_holds_no_more_than_one_line_of_garbage():
+    from tdcr.plants.hardware.emulators.pty import PseudoTerminal
+    from tdcr.plants.hardware.modtenv1 import MAX_LINE_BYTES
+
+    with PseudoTerminal() as pty, ModTenV1Reader(pty.port, timeout_s=0.05) as reader:
+        for _ in range(40):
+            pty.write(b"x" * 1000)  # 40 kB and no line end
+            reader.records(0.01)
+        assert len(reader._buffer) <= MAX_LINE_BYTES and reader.report.counts["field_count"] >= 5
