@@ -42,13 +42,17 @@ def hardware_loop_latency(quick: bool = False) -> list[dict]:
                                  calibration=RobotCalibration.load(info["calibration"], config.n_boards),
                                  target_height_m=0.040, active_tendons=(0,))
             pid = HeightPID(tendon=0, n_tendons=config.tendons.count, target_m=0.040)
-            obs, _ = env.reset(seed=0)
-            plant.latencies_s.clear()  # the control steps only
-            for _ in range(steps):
-                obs, _, terminated, _, _ = env.step(pid.act(obs))
-                if terminated:
-                    break
-            env.close()
+            try:
+                obs, _ = env.reset(seed=0)
+                plant.latencies_s.clear()  # the control steps only
+                for _ in range(steps):
+                    obs, _, terminated, _, info = env.step(pid.act(obs))
+                    if terminated:
+                        raise RuntimeError(f"bench: the hardware loop terminated after {len(plant.latencies_s)} of "
+                                           f"{steps} steps ({info.get('terminated_because')}): no figure from a "
+                                           "faulted run")
+            finally:
+                env.close()
             lat_ms = 1e3 * np.array(plant.latencies_s)
         finally:
             emu.send_signal(signal.SIGINT)

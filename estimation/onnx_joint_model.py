@@ -234,10 +234,36 @@ class OnnxJointModel:
                                  f"{onnx.helper.tensor_dtype_to_np_dtype(t.elem_type) if t.elem_type else '?'} of "
                                  f"shape {shape} in {self.path}")
         self._nodes = list(g.node)
+        known = set(self._inits) | {INPUT_NAME, ""}
+        for node in self._nodes:  # in order, as the interpreter runs them: every input made before it is read
+            missing = [name for name in node.input if name not in known]
+            if missing:
+                raise ValueError(f"onnx joint model: expected every node's inputs made by an earlier node, an "
+                                 f"initializer or the input, got {node.op_type} node {node.name!r} reading "
+                                 f"{', '.join(map(repr, missing))} in {self.path}")
+            known.update(node.output)
+        if OUTPUT_NAME not in known:
+            raise ValueError(f"onnx joint model: expected a node that makes {OUTPUT_NAME!r}, got none in {self.path}")
         self.opset = max((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), default=None)
         self.metadata = {"source": "onnx", "path": str(self.path), "opset": self.opset,
                          "convention": "modtenv1: output d = child axis in the parent sensor frame, +z straight",
                          **{p.key: p.value for p in model.metadata_props}}
+        self._probe()
+
+    def _probe(self) -> None:
+        """Run the graph once on fields around a straight joint: it must give finite, non-zero directions (NaN
+        weights, a graph of zeros, a wrong shape are refused at load, not mid-run)."""
+        probe = np.array([[0.0, 0.0, 1.0], [0.3, 0.0, 1.0], [0.0, -0.3, 1.0], [0.2, 0.2, 0.9]], dtype=np.float32)
+        try:
+            out = np.asarray(self.run(probe), dtype=float)
+        except Exception as err:
+            raise ValueError(f"onnx joint model: expected the graph in {self.path} to run, got {type(err).__name__}: "
+                             f"{err}") from None
+        norms = np.linalg.norm(out, axis=-1) if out.shape == probe.shape else None
+        if norms is None or not np.all(np.isfinite(out)) or np.any(norms < 1e-6):
+            raise ValueError(f"onnx joint model: expected finite, non-zero directions of shape (batch, 3) from "
+                             f"{self.path}, got {'shape ' + str(out.shape) if norms is None else out.round(4).tolist()} "
+                             "for fields near a straight joint")
 
     # --- the graph -------------------------------------------------------------------------
     def run(self, x: np.ndarray) -> np.ndarray:

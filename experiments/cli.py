@@ -167,6 +167,9 @@ def _cmd_servos(args: argparse.Namespace) -> int:
                   f"position {s['present_position_rad']:.3f} rad, {s['present_temperature_C']:.0f} degC, "
                   f"{s['present_input_voltage_V']:.1f} V")
     if not report["ok"]:
+        if report.get("answers_at_baud"):
+            print(f"tdcr servos: the servos answer at {report['answers_at_baud']} baud: give --baud "
+                  f"{report['answers_at_baud']}", file=sys.stderr)
         what = [f"missing: {report['missing']}" if report["missing"] else "",
                 f"not an XM540-W270: {report['wrong_model']}" if report["wrong_model"] else "",
                 f"faulted: {report['faulted']}" if report["faulted"] else ""]
@@ -491,7 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--tendon", type=arg_int(0, 3), required=True)
     j.add_argument("--velocity", type=arg_real(-10.0, 10.0, unit="rad/s"), required=True,
                    help="spool velocity, rad/s (positive winds the tendon in)")
-    j.add_argument("--seconds", type=arg_seconds(), required=True)
+    j.add_argument("--seconds", type=arg_real(0.0, 600.0, lo_open=True, unit="s"), required=True, help="at most 600 s")
     j.add_argument("--robot", type=robot)
     j.add_argument("--json", action="store_true")
     j.set_defaults(func=_cmd_jog)
@@ -574,6 +577,10 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    import warnings
+
+    # a warning for a person at the bench (a slow latency timer, servos at another baud rate): one line, no source
+    warnings.formatwarning = lambda message, category, *rest: f"tdcr {args.verb}: warning: {message}\n"
     try:
         return args.func(args)
     except KeyboardInterrupt as err:  # what was being recorded was finished on the way out

@@ -40,7 +40,7 @@ def scan(*, config: RobotConfig | None = None, port: str | None = None, baud: in
     wrong = [r["id"] for r in rows if r["found"] and r["model_number"] != config.hardware.servo_model_number]
     faulted = [r["id"] for r in rows if r["found"] and r["hardware_error_status"]]
     return {"port": drive.port, "baud": drive.baud, "servos": rows, "missing": missing, "wrong_model": wrong,
-            "faulted": faulted, "ok": not (missing or wrong or faulted)}
+            "faulted": faulted, "answers_at_baud": drive.answers_at_baud, "ok": not (missing or wrong or faulted)}
 
 
 def jog(*, config: RobotConfig | None = None, port: str | None = None, baud: int | None = None, tendon: int,

@@ -147,6 +147,7 @@ class TendonDrive:
         self.stop_report: str | None = None  # what the last stop achieved
         self.fault: ServoFault | None = None
         self.fast_sync_read = False
+        self.answers_at_baud: int | None = None  # where no servo answered: the baud rate they answer at, if any
         self.firmware: dict[int, int] = {}
         self._failed = 0
         self._goal_misses = 0
@@ -193,6 +194,8 @@ class TendonDrive:
             row["operating_mode_name"] = xm540.OPERATING_MODES.get(row["operating_mode"], "unknown")
             row["hardware_error"] = xm540.error_bits_text(row["hardware_error_status"])
             out.append(row)
+        if not any(r["found"] for r in out):
+            self.answers_at_baud = self._answering_baud()
         return out
 
     def open(self, torque: np.ndarray | None = None) -> None:

@@ -99,6 +99,7 @@ class RobotPlant:
         self._threads: list[threading.Thread] = []
         self.dropped_records = 0
         self.frames = 0
+        self.closed = False
         self._tip_load_prompted = False
         self._frame_arrival_s: float | None = None
         #: per control step, from the arrival of a frame's last packet to the command that followed it, written, s
@@ -110,14 +111,20 @@ class RobotPlant:
         zero and drop what the stream queued. ``seed`` is ignored: a real robot has none."""
         if self.fault is not None:
             raise self.fault
+        if self.closed:
+            raise PlantFault("robot: expected an open plant, got one closed (RobotPlant.close): make a new RobotPlant")
         if not self._threads:
-            if self._stream is None:
+            opened_here = self._stream is None
+            if opened_here:
                 self._stream = open_sensor_stream(self.sensor_protocol, self.sensor_port, self.sensor_baud,
                                                   self.config, self.config.hardware.sensor_silence_s)
             try:
                 self.drive.open(self._torque)
             except BaseException:
-                self._stream.close()
+                self.drive.close()  # what start-up switched on goes off again
+                if opened_here:
+                    self._stream.close()
+                    self._stream = None
                 raise
             self._stop.clear()
             self._threads = [threading.Thread(target=self._read_stream, name="tdcr-sensor-stream", daemon=True),
@@ -138,6 +145,8 @@ class RobotPlant:
         """The records up to and including the next attitude frame, in master time."""
         if self.fault is not None:
             raise self.fault
+        if self.closed:
+            raise PlantFault("robot: expected an open plant, got one closed (RobotPlant.close): make a new RobotPlant")
         limit_s = self.config.hardware.sensor_silence_s
         if self.sensor_protocol == "modtenv1":
             limit_s = max(limit_s, MODTENV1_SILENCE_S)
@@ -162,6 +171,8 @@ class RobotPlant:
         """Goal Velocity of every spool, rad/s, written at once. After a fault, zero is accepted (the servos are
         stopped already) and anything else raises the fault."""
         v = np.asarray(spool_velocity_rad_s, dtype=float)
+        if self.closed:
+            raise PlantFault("robot: expected an open plant to command, got one closed (RobotPlant.close)")
         if self.fault is not None:
             if v.shape == (self.config.tendons.count,) and np.all(v == 0):
                 return
@@ -193,6 +204,7 @@ class RobotPlant:
 
     def close(self) -> None:
         """Stop the threads, command zero and torque off (``hardware.torque_off_on_shutdown``), close both ports."""
+        self.closed = True
         self._stop.set()
         for t in self._threads:
             t.join(timeout=2.0)

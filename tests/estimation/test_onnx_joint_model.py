@@ -126,3 +126,19 @@ def test_a_wrong_input_name_or_shape_is_refused(tmp_path):
         ok.run(np.zeros((5, 2), np.float32))
     with pytest.raises(FileNotFoundError, match="expected an .onnx file"):
         OnnxJointModel(tmp_path / "missing.onnx")
+
+
+def test_a_graph_that_cannot_run_or_gives_no_direction_is_refused_at_load(tmp_path):
+    from onnx import numpy_helper
+
+    dangling = graph_file(tmp_path / "dangling.onnx", [helper.make_node("Add", ["input", "bias"], ["output"])])
+    with pytest.raises(ValueError, match="reading 'bias'"):
+        OnnxJointModel(dangling)
+    loop = graph_file(tmp_path / "loop.onnx", [helper.make_node("Add", ["input", "output"], ["output"])])
+    with pytest.raises(ValueError, match="reading 'output'"):
+        OnnxJointModel(loop)
+    for name, w in (("nan", np.full((3, 3), np.nan, dtype=np.float32)), ("zero", np.zeros((3, 3), dtype=np.float32))):
+        p = graph_file(tmp_path / f"{name}.onnx", [helper.make_node("MatMul", ["input", "W"], ["output"])],
+                       initializers=[numpy_helper.from_array(w, "W")])
+        with pytest.raises(ValueError, match="expected finite, non-zero directions"):
+            OnnxJointModel(p)

@@ -110,13 +110,18 @@ def test_record_writes_the_raw_streams_and_a_kill_loses_at_most_the_last_second(
         assert log["clock_offset_s"] == summary["robot"]["clock_offset_s"] > 0
         assert all(not s.torque_enabled.any() for s in rec.records if isinstance(s, SpoolState))  # torque off
 
-    with EmulatedRobot(config, seed=2) as robot:
+    # the predecessor's slow text stream: in 6 s its records fill no 256 KiB chunk, so only the live flush saves them
+    with EmulatedRobot(config, seed=2, sensor_protocol="modtenv1") as robot:
         proc = subprocess.Popen(CLI + ["record", "--servo-port", robot.servo_port, "--sensor-port", robot.sensor_port,
-                                       "--modules", "3", "--seconds", "60", "--out", str(tmp_path / "killed.mcap")],
+                                       "--sensor-protocol", "modtenv1", "--sensor-baud", "115200", "--modules", "3",
+                                       "--seconds", "60", "--out", str(tmp_path / "killed.mcap")],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        while robot.sim_time_s < 2.5:  # before the first 256 KiB chunk fills (~3.5 s of this robot's records)
+        while robot.sim_time_s < 6.0:
             time.sleep(0.01)
-        killed_at_s = robot.sim_time_s
+        # what the host had been sent by then: the controller prints a cycle when it is done, so its newest row
+        # (not the simulation's clock, up to a cycle ahead) is what a kill can lose the records of
+        rows = [r for r in list(robot.stream.sent) if r.startswith(("AMBIENT", "DATA"))]
+        killed_at_s = int(rows[-1].split(",")[1]) * 1e-3
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     partial = tmp_path / "killed.mcap.partial"
