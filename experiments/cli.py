@@ -122,9 +122,13 @@ def _cmd_height_hold(args: argparse.Namespace) -> int:
     if hardware:
         extra = {"config": _robot(args) if args.robot or args.modules else None, "hardware": _hardware(args),
                  "joint_model": args.joint_model, "calibration": args.calibration, "on_event": _say("height-hold")}
-    elif any(getattr(args, k) is not None for k in ("servo_port", "sensor_port", "joint_model", "calibration")):
-        raise ValueError("height hold: --servo-port, --sensor-port, --joint-model and --calibration: expected only "
-                         "with --plant hardware, got them with --plant sim")
+    else:
+        given = [k for k in ("servo_port", "sensor_port", "sensor_protocol", "servo_baud", "sensor_baud", "joint_model",
+                             "calibration", "robot") if getattr(args, k) is not None]
+        if given:
+            flags = ", ".join("--" + k.replace("_", "-") for k in given)
+            raise ValueError(f"height hold: {flags}: expected only with --plant hardware (the simulated robot has its "
+                             "own files and no ports), got them with --plant sim")
     if hardware and args.joint_model is not None:
         from tdcr.estimation.joint_model import load_joint_model
 

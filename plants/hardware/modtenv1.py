@@ -181,12 +181,17 @@ def _address(text: str, what: str) -> int:
         raise MalformedRow("bad_number", f"{what}: expected a hexadecimal address 0x.., got {text!r}") from None
 
 
+#: what the controller's float printing (Arduino's Print) writes for a value that is no number: kept as NaN
+NOT_A_NUMBER = ("nan", "-nan", "inf", "-inf", "ovf")
+
+
 def _floats(fields: list[str], what: str) -> np.ndarray:
-    """Finite numbers or ``nan`` (a failed read: kept as NaN); anything else is unparsable."""
+    """Finite numbers, or what the controller prints for none (``nan``, ``inf``, ``ovf``: a failed or
+    overflowed read, kept as NaN); anything else is unparsable."""
     out = np.empty(len(fields))
     for k, text in enumerate(fields):
         t = text.strip()
-        if t.lower() == "nan":
+        if t.lower() in NOT_A_NUMBER:
             out[k] = np.nan
             continue
         try:

@@ -151,9 +151,10 @@ class RobotPlant:
         if self.sensor_protocol == "modtenv1":
             limit_s = max(limit_s, MODTENV1_SILENCE_S)
         out: list[Record] = []
+        deadline = time.monotonic() + limit_s  # the servos' states keep coming: the frame's deadline is the call's
         while True:
             try:
-                item = self._queue.get(timeout=limit_s)
+                item = self._queue.get(timeout=max(0.0, deadline - time.monotonic()))
             except queue.Empty:
                 self._fail(PlantFault(f"robot: expected an attitude frame within {limit_s} s, got "
                                       f"{'nothing' if not out else f'{len(out)} records and no frame'}"))

@@ -165,3 +165,67 @@ def test_any_servo_error_stops_every_servo_even_one_the_drive_did_not_trip_on(ro
     assert "every servo commanded to zero with torque off" in info["terminated_because"]
     assert servos_stopped(robot)
     env.close()
+
+
+def test_a_bus_master_that_restarts_is_a_fault_that_names_it():
+    from tdcr.plants.hardware.emulators.servo_bus import ServoBusEmulator
+    from tdcr.plants.hardware.sensor_bus import SensorBusEncoder, SensorBusParser
+    from tdcr.plants.sim.plant import SimPlant
+
+    records = [r for r in SimPlant(CONFIG, seed=0).run_until(1.0) if isinstance(r, (AttitudeFrame, MagRound))]
+    first, again = SensorBusEncoder(first_seq=500), SensorBusEncoder(first_seq=0)  # the master rebooted: seq 0 again
+    chunks = [first.encode_records(records[:40]), again.encode_records(records[:40])]
+
+    class Stream:  # the bus master's bytes, handed over as a reader does
+        parser = SensorBusParser(CONFIG.n_boards)
+
+        def records(self, timeout_s):
+            import time
+
+            time.sleep(0.01)
+            return self.parser.feed(chunks.pop(0), time.monotonic()) if chunks else []
+
+        def counters(self):
+            return self.parser.counters()
+
+        clock_offset_s = property(lambda self: self.parser.clock_offset_s)
+
+        def close(self):
+            pass
+
+    with ServoBusEmulator(CONFIG.hardware.servo_ids) as emu:
+        plant = RobotPlant(CONFIG, servo_port=emu.port, stream=Stream())
+        plant.reset()
+        with pytest.raises(PlantFault, match="the bus master .* restarted .* start a new trial"):
+            for _ in range(100):
+                plant.next_frame()
+        plant.close()
+        assert all(emu.register_value(i, "Torque Enable") == 0 for i in CONFIG.hardware.servo_ids)
+
+
+def test_a_silent_stream_is_a_fault_though_the_servos_keep_reporting():
+    import time
+
+    from tdcr.plants.hardware.emulators.servo_bus import ServoBusEmulator
+
+    class Silent:  # a stream that neither delivers nor fails (its own silence check broken or too slow)
+        clock_offset_s = 0.0
+
+        def records(self, timeout_s):
+            time.sleep(timeout_s)
+            return []
+
+        def counters(self):
+            return {}
+
+        def close(self):
+            pass
+
+    with ServoBusEmulator(CONFIG.hardware.servo_ids) as emu:
+        plant = RobotPlant(CONFIG, servo_port=emu.port, stream=Silent())
+        plant.reset()
+        t0 = time.monotonic()
+        with pytest.raises(PlantFault, match="expected an attitude frame within 1.0 s, got .* records and no frame"):
+            plant.next_frame()
+        assert time.monotonic() - t0 < 1.5
+        plant.close()
