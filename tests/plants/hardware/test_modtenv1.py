@@ -81,6 +81,9 @@ def test_rows_parse_by_tag_and_nan_is_missing_data():
     assert isinstance(d, Data) and d.coil == 0 and d.board == 1 and np.all(np.isnan(d.raw_uT))
     s = parse_row("SEQMAG,0,2,3,nan,nan,nan")
     assert isinstance(s, SeqMag) and s.coil == 2 and np.all(np.isnan(s.debias_uT))
+    # what the controller's Print writes for a float that is no number (overflowed, infinite): missing, too
+    o = parse_row("SEQMAG,0,2,3,ovf,-inf,-nan")
+    assert isinstance(o, SeqMag) and np.all(np.isnan(o.debias_uT))
     assert parse_row("# Collecting ambient bias (all coils OFF)") is None and parse_row("") is None
 
 
@@ -89,7 +92,7 @@ def test_rows_parse_by_tag_and_nan_is_missing_data():
     ("AMBIENT,1234,2,0x43,0.1,0.2,-9.8,1.0,2.0,3.0,10.5,-20.25,3a.0", "bad_number"),
     ("AMBIENT,1234,2,43,0.1,0.2,-9.8,1.0,2.0,3.0,10.5,-20.25,3.0", "bad_number"),
     ("AMBIENT,12.5,2,0x43,0.1,0.2,-9.8,1.0,2.0,3.0,10.5,-20.25,3.0", "bad_number"),
-    ("AMBIENT,1234,2,0x43,0.1,0.2,-9.8,1.0,2.0,3.0,10.5,-20.25,inf", "bad_number"),
+    ("AMBIENT,1234,2,0x43,0.1,0.2,-9.8,1.0,2.0,3.0,10.5,-20.25,1e999", "bad_number"),  # a number, but not finite
     ("TEMP,1234,2,0x43,25.0", "unknown_tag"),
 ])
 def test_malformed_rows_say_their_kind(text, kind):
