@@ -57,7 +57,7 @@ def run(*, config: RobotConfig | None = None, seconds: float, out: str | Path, t
         t0 = time.monotonic()
         next_status = t0 + status_every_s
         while time.monotonic() - t0 < seconds:
-            for r in plant.next_frame():
+            for r in plant.arrived(0.1):  # as they come: a slow stream's frames are a second apart
                 writer.write(r)
                 counts[kinds[type(r)]] += 1
             if on_status is not None and time.monotonic() >= next_status:

@@ -99,6 +99,7 @@ class RobotPlant:
         self._threads: list[threading.Thread] = []
         self.dropped_records = 0
         self.frames = 0
+        self._last_frame_s = time.monotonic()
         self.closed = False
         self._tip_load_prompted = False
         self._frame_arrival_s: float | None = None
@@ -133,6 +134,7 @@ class RobotPlant:
                 t.start()
         else:
             self.command(np.zeros(self.config.tendons.count))
+        self._last_frame_s = time.monotonic()  # the first frame is due within the silence limit from now
         while True:
             try:
                 item = self._queue.get_nowait()
@@ -143,30 +145,58 @@ class RobotPlant:
 
     def next_frame(self) -> list[Record]:
         """The records up to and including the next attitude frame, in master time."""
+        limit_s = self._silence_s()
+        out: list[Record] = []
+        deadline = time.monotonic() + limit_s  # the servos' states keep coming: the frame's deadline is the call's
+        while True:
+            record = self._next_record(deadline)
+            if record is None:
+                self._fail(PlantFault(f"robot: expected an attitude frame within {limit_s} s, got "
+                                      f"{'nothing' if not out else f'{len(out)} records and no frame'}"))
+            out.append(record)
+            if isinstance(record, AttitudeFrame):
+                out.sort(key=lambda r: r.t_s)
+                return out
+
+    def arrived(self, timeout_s: float) -> list[Record]:
+        """Whatever records have arrived, waiting up to ``timeout_s`` for the first (a recorder's read: it keeps
+        the servos' states and a stream's rounds as they come, not only at each frame). A stream silent for its
+        silence limit is a fault, as in :meth:`next_frame`."""
+        out: list[Record] = []
+        record = self._next_record(time.monotonic() + timeout_s)
+        while record is not None:
+            out.append(record)
+            record = self._next_record(0.0)
+        if any(isinstance(r, AttitudeFrame) for r in out):
+            self._last_frame_s = time.monotonic()
+        elif time.monotonic() - self._last_frame_s > self._silence_s():
+            self._fail(PlantFault(f"robot: expected an attitude frame within {self._silence_s()} s, got none"))
+        out.sort(key=lambda r: r.t_s)
+        return out
+
+    def _silence_s(self) -> float:
+        limit_s = self.config.hardware.sensor_silence_s
+        return max(limit_s, MODTENV1_SILENCE_S) if self.sensor_protocol == "modtenv1" else limit_s
+
+    def _next_record(self, deadline: float) -> Record | None:
+        """The next queued record (None when none came by ``deadline``, host monotonic time); a queued error, or
+        a fault before, is raised."""
         if self.fault is not None:
             raise self.fault
         if self.closed:
             raise PlantFault("robot: expected an open plant, got one closed (RobotPlant.close): make a new RobotPlant")
-        limit_s = self.config.hardware.sensor_silence_s
-        if self.sensor_protocol == "modtenv1":
-            limit_s = max(limit_s, MODTENV1_SILENCE_S)
-        out: list[Record] = []
-        deadline = time.monotonic() + limit_s  # the servos' states keep coming: the frame's deadline is the call's
-        while True:
-            try:
-                item = self._queue.get(timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Empty:
-                self._fail(PlantFault(f"robot: expected an attitude frame within {limit_s} s, got "
-                                      f"{'nothing' if not out else f'{len(out)} records and no frame'}"))
-            if isinstance(item, BaseException):
-                self._fail(item)
-            arrival_s, record = item
-            out.append(record)
-            if isinstance(record, AttitudeFrame):
-                self.frames += 1
-                self._frame_arrival_s = arrival_s
-                out.sort(key=lambda r: r.t_s)
-                return out
+        try:
+            item = self._queue.get(timeout=max(0.0, deadline - time.monotonic())) if deadline > 0 else \
+                self._queue.get_nowait()
+        except queue.Empty:
+            return None
+        if isinstance(item, BaseException):
+            self._fail(item)
+        arrival_s, record = item
+        if isinstance(record, AttitudeFrame):
+            self.frames += 1
+            self._frame_arrival_s = arrival_s
+        return record
 
     def command(self, spool_velocity_rad_s: np.ndarray) -> None:
         """Goal Velocity of every spool, rad/s, written at once. After a fault, zero is accepted (the servos are

@@ -229,3 +229,11 @@ def test_a_silent_stream_is_a_fault_though_the_servos_keep_reporting():
             plant.next_frame()
         assert time.monotonic() - t0 < 1.5
         plant.close()
+        recorder = RobotPlant(CONFIG, servo_port=emu.port, stream=Silent())  # a recorder's read, as tdcr record's
+        recorder.reset()
+        t0 = time.monotonic()
+        with pytest.raises(PlantFault, match="expected an attitude frame within 1.0 s, got none"):
+            while time.monotonic() - t0 < 5.0:
+                assert all(isinstance(r, SpoolState) for r in recorder.arrived(0.1))
+        assert time.monotonic() - t0 < 1.5
+        recorder.close()
