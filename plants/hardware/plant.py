@@ -95,6 +95,7 @@ class RobotPlant:
         self.fault: PlantFault | None = None
         self._torque = np.ones(config.tendons.count, dtype=bool)
         self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_RECORDS)
+        self._put_lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.dropped_records = 0
@@ -267,15 +268,16 @@ class RobotPlant:
 
     # --- internals -------------------------------------------------------------------------------
     def _put(self, item) -> None:
-        try:
-            self._queue.put_nowait(item)
-        except queue.Full:  # the caller stopped reading: keep the newest
+        with self._put_lock:  # two producers (the stream, the servos): drop-and-put is one step
             try:
-                self._queue.get_nowait()
-                self.dropped_records += 1
-            except queue.Empty:
-                pass
-            self._queue.put_nowait(item)
+                self._queue.put_nowait(item)
+            except queue.Full:  # the caller stopped reading: keep the newest
+                try:
+                    self._queue.get_nowait()
+                    self.dropped_records += 1
+                except queue.Empty:
+                    pass
+                self._queue.put_nowait(item)
 
     def _read_stream(self) -> None:
         restarts = 0
