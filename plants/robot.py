@@ -70,6 +70,16 @@ class SpoolConfig:
     current_unit_A: float = field(default=0.00269, metadata=bounds(0.0, 1.0, unit="A"))
     current_noise_A: float = field(default=0.005, metadata=bounds(0.0, 1.0, unit="A"))
 
+    @property
+    def velocity_unit_rad_s(self) -> float:
+        """One Goal / Present Velocity register count, rad/s."""
+        return self.velocity_unit_rev_per_min * 2 * math.pi / 60
+
+    @property
+    def tick_rad(self) -> float:
+        """One Present Position register count, rad."""
+        return 2 * math.pi / self.ticks_per_rev
+
 
 @dataclass(frozen=True)
 class CoilConfig:
@@ -304,7 +314,7 @@ class RobotConfig:
     def _check_limits(self) -> None:
         """Limits that must be ordered: register resolutions below the limits, fields below full scale."""
         sp = self.spool
-        unit_rad_s = sp.velocity_unit_rev_per_min * 2 * math.pi / 60
+        unit_rad_s = sp.velocity_unit_rad_s
         if unit_rad_s > sp.velocity_limit_rad_s:
             raise _invalid("spool.velocity_limit_rad_s", f"at least one velocity register unit "
                            f"(spool.velocity_unit_rev_per_min = {unit_rad_s:.4g} rad/s)", sp.velocity_limit_rad_s)

@@ -94,11 +94,6 @@ def latency_timer_ms(port: str) -> int | None:
         return None
 
 
-def _to_signed(value: int, size: int) -> int:
-    bits = 8 * size
-    return value - (1 << bits) if value >= 1 << (bits - 1) else value
-
-
 class TendonDrive:
     """The tendon servos of one robot (see the module docstring).
 
@@ -133,8 +128,8 @@ class TendonDrive:
         self.ids = tuple(int(i) for i in hardware.servo_ids)
         self.directions = np.array(hardware.servo_directions, dtype=float)
         self.control_period_s = control_period_s
-        self._velocity_unit_rad_s = spool.velocity_unit_rev_per_min * 2 * math.pi / 60
-        self._tick_rad = 2 * math.pi / spool.ticks_per_rev
+        self._velocity_unit_rad_s = spool.velocity_unit_rad_s
+        self._tick_rad = spool.tick_rad
         self.velocity_limit_units = int(spool.velocity_limit_rad_s / self._velocity_unit_rad_s + 1e-9)
         self.velocity_limit_rad_s = self.velocity_limit_units * self._velocity_unit_rad_s
         stall_A = spool.stall_tension_N * spool.radius_m / spool.torque_constant_Nm_per_A
@@ -446,7 +441,7 @@ class TendonDrive:
         for _ in range(self.hw.retries):
             value, result, _ = self._io(read, self._port, sid, register.address)
             if result == self._sdk.COMM_SUCCESS:
-                return _to_signed(value, register.size) if register.signed else value
+                return register.count(value)
         raise ServoFault(f"servos: expected servo {sid} to answer a read of {register.name}, got "
                          f"{ph.getTxRxResult(result).strip()}", sid)
 
@@ -489,7 +484,7 @@ class TendonDrive:
             address = xm540.INDIRECT_DATA_1
             for j, reg in enumerate(CYCLE_REGISTERS):
                 raw = r.getData(sid, address, reg.size)
-                out[i, j] = _to_signed(raw, reg.size) if reg.signed else raw
+                out[i, j] = reg.count(raw)
                 address += reg.size
         return out
 

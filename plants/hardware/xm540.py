@@ -96,6 +96,12 @@ class Register:
             raise ValueError(f"{self.name}: expected {self.size} bytes, got {len(data)}")
         return int.from_bytes(bytes(data), "little", signed=self.signed)
 
+    def count(self, raw: int) -> int:
+        """The count an unsigned register word ``raw`` holds (as dynamixel-sdk hands it over): two's complement
+        for a signed register."""
+        bits = 8 * self.size
+        return raw - (1 << bits) if self.signed and raw >= 1 << (bits - 1) else raw
+
     def to_si(self, count: int) -> float:
         """``count`` in SI units (rad/s, A, V, s, rad; degC for temperatures)."""
         if self.unit is None:

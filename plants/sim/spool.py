@@ -72,8 +72,8 @@ class SpoolBank:
     def reported_position_rad(self, position_rad: np.ndarray | None = None) -> np.ndarray:
         """What the register reports, back in rad (of ``position_rad``, default the current state)."""
         ticks = self.position_ticks(self.position_rad if position_rad is None else position_rad)
-        return ticks * (2 * np.pi / self.config.ticks_per_rev)
+        return ticks * self.config.tick_rad
 
     def reported_velocity_rad_s(self, velocity_rad_s: np.ndarray | None = None) -> np.ndarray:
         units = self.velocity_units(self.velocity_rad_s if velocity_rad_s is None else velocity_rad_s)
-        return units * (self.config.velocity_unit_rev_per_min * 2 * np.pi / 60.0)
+        return units * self.config.velocity_unit_rad_s

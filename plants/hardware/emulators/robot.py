@@ -46,8 +46,8 @@ class SimServos:
         hw, sp = config.hardware, config.spool
         self.ids = tuple(hw.servo_ids)
         self.directions = np.array(hw.servo_directions, dtype=float)
-        self._velocity_unit = sp.velocity_unit_rev_per_min * 2 * math.pi / 60
-        self._tick_rad = 2 * math.pi / sp.ticks_per_rev
+        self._velocity_unit = sp.velocity_unit_rad_s
+        self._tick_rad = sp.tick_rad
         self._current_unit = sp.current_unit_A
         self._initial = np.asarray(initial_ticks, dtype=np.int64)
         self._lock = threading.Lock()
